@@ -1,0 +1,1 @@
+"""Plant components: rotor, bearing eddy currents, housing FEM, amplifiers, sensors."""
