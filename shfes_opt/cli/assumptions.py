@@ -1,0 +1,37 @@
+"""``python -m shfes_opt.cli.assumptions [MODEL]``: print a model's assumed values as a Markdown table.
+
+The README's assumption table is this command's output for the default model (a test keeps them in step).
+"""
+
+from __future__ import annotations
+
+import sys
+
+from shfes_opt.model import DEFAULT_MODEL, load_model
+from shfes_opt.params import ModelError
+
+
+def assumption_table(path: str = str(DEFAULT_MODEL)) -> str:
+    """Markdown table of every ``assumed`` entry of a model file: key, value, reason."""
+    model = load_model(path)
+    rows = ["| key | value | reason |", "|---|---|---|"]
+    for p in model.assumptions():
+        value = p.value if not isinstance(p.value, list) else ", ".join(f"{v:g}" for v in p.value)
+        reason = p.source.split(":", 1)[1].strip().replace("|", "/")
+        rows.append(f"| `{p.key}` | {value:g} | {reason} |" if isinstance(value, float)
+                    else f"| `{p.key}` | {value} | {reason} |")
+    return "\n".join(rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    try:
+        print(assumption_table(*args[:1]))
+    except ModelError as exc:
+        print(f"assumptions: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,101 @@
+"""Position sensors and their runout, Eqs. (19)-(20).
+
+Sensor output (per control axis, in volts):
+
+    T_sn u' + u = G_sn (q_s - q_f + q_r)                                                 (Eq. 19)
+
+with ``q_s`` the stator (sensor-carrier) motion and ``q_f`` the rotor's, both in the bearing's coordinates
+``[theta_x, theta_y, x, y, z]``, and ``q_r`` the runout. The translational gain is the probes' 7.362 V/mm. A
+tilt is read by a pair of axial probes at radius ``probe_radius_m``; the tilt channel carries their half
+difference, so its gain is ``G_sn * probe_radius_m`` [V/rad]. Runout (Eq. 20) is a sum of spin-speed harmonics;
+radial and tilt runout whirl forward (x, theta_x ~ cos, y, theta_y ~ sin), axial runout is ~ sin.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class RunoutParams:
+    """Runout harmonics of Eq. (20).
+
+    Parameters
+    ----------
+    harmonics
+        Harmonic orders n of the spin frequency [-].
+    radial_m, axial_m, tilt_rad
+        Amplitude of each harmonic in the radial [m], axial [m] and tilt [rad] channels.
+    """
+
+    harmonics: tuple[int, ...]
+    radial_m: tuple[float, ...]
+    axial_m: tuple[float, ...]
+    tilt_rad: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        n = len(self.harmonics)
+        for name in ("radial_m", "axial_m", "tilt_rad"):
+            vals = getattr(self, name)
+            if len(vals) != n:
+                raise ValueError(f"RunoutParams.{name} has {len(vals)} values for {n} harmonics")
+            if any((not np.isfinite(v)) or v < 0 for v in vals):
+                raise ValueError(f"RunoutParams.{name} = {vals!r}: amplitudes must be finite and >= 0")
+        if any(h < 1 for h in self.harmonics):
+            raise ValueError(f"RunoutParams.harmonics = {self.harmonics!r}: orders must be >= 1")
+
+    def phasors(self) -> list[tuple[int, np.ndarray]]:
+        """Complex amplitude per harmonic: q_r(t) = Re(c exp(j n phase)), c over [theta_x, theta_y, x, y, z]."""
+        out = []
+        for k, n in enumerate(self.harmonics):
+            a_t, a_r, a_z = self.tilt_rad[k], self.radial_m[k], self.axial_m[k]
+            out.append((n, np.array([a_t, -1j * a_t, a_r, -1j * a_r, -1j * a_z])))
+        return out
+
+    def signal(self, phase_rad: np.ndarray | float) -> np.ndarray:
+        """Runout q_r at spin angle ``phase_rad`` [rad], shape ``(..., 5)`` [rad, m]."""
+        phase = np.asarray(phase_rad, dtype=float)
+        out = np.zeros(phase.shape + (5,))
+        for n, c in self.phasors():
+            out += np.real(c * np.exp(1j * n * phase)[..., None])
+        return out
+
+
+@dataclass(frozen=True)
+class SensorParams:
+    """Position-sensor parameters.
+
+    Parameters
+    ----------
+    sensitivity_v_per_m
+        Probe sensitivity G_sn [V/m] (7.362 V/mm, Sec. 3.4, Fig. 7).
+    bandwidth_hz
+        First-order sensor bandwidth [Hz]; T_sn = 1 / (2 pi bandwidth) (Sec. 3.4).
+    probe_radius_m
+        Radius of the axial probe pair that reads tilt [m].
+    runout
+        Runout harmonics, Eq. (20).
+    """
+
+    sensitivity_v_per_m: float
+    bandwidth_hz: float
+    probe_radius_m: float
+    runout: RunoutParams
+
+    def __post_init__(self) -> None:
+        for name in ("sensitivity_v_per_m", "bandwidth_hz", "probe_radius_m"):
+            v = getattr(self, name)
+            if not np.isfinite(v) or v <= 0:
+                raise ValueError(f"SensorParams.{name} = {v!r}: must be finite and > 0")
+
+    @property
+    def time_constant_s(self) -> float:
+        """T_sn of Eq. (19) [s]."""
+        return 1.0 / (2.0 * np.pi * self.bandwidth_hz)
+
+    def gains(self) -> np.ndarray:
+        """G_sn per axis [V/rad, V/rad, V/m, V/m, V/m]."""
+        g = self.sensitivity_v_per_m
+        return np.array([g * self.probe_radius_m, g * self.probe_radius_m, g, g, g])

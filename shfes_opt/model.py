@@ -1,0 +1,246 @@
+"""Plant descriptions: ``models/*.toml`` into frozen dataclasses in SI units.
+
+A model file holds every plant number as ``key = { value = ..., source = "kind: ..." }`` with ``kind`` one of
+``paper`` (a table or section of the paper), ``derived`` (with the formula), ``fitted`` (from what) or
+``assumed`` (with the reason). Speeds are in rpm in the file and in rad/s inside. Unknown keys, missing keys,
+NaN, wrong types and non-physical values are refused with a :class:`~shfes_opt.params.ModelError`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import typing
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from shfes_opt.components.amplifier import AmplifierChannel
+from shfes_opt.components.bearing import AXIS_GROUPS, BearingParams
+from shfes_opt.components.eddy import EddyParams
+from shfes_opt.components.housing import HousingParams
+from shfes_opt.components.rotor import RotorParams
+from shfes_opt.components.sensor import RunoutParams, SensorParams
+from shfes_opt.params import ModelError, Provenance, Section, read_toml
+
+RPM = 2.0 * np.pi / 60.0  #: rad/s per rpm
+
+#: The default plant description shipped with the project.
+DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "models" / "shfes-100kwh.toml"
+
+HOUSING_OPTIONS = ("flexible", "full", "rigid")
+EDDY_OPTIONS = ("fitted", "none")
+AMPLIFIER_OPTIONS = ("coil", "ideal")
+SENSOR_OPTIONS = ("filtered", "ideal")
+
+
+@dataclass(frozen=True)
+class ModelOptions:
+    """Component switches for studies.
+
+    Parameters
+    ----------
+    housing
+        "flexible" (reduced FEM, the default), "full" (all 144 DOF) or "rigid" (no housing states).
+    eddy
+        "fitted" (vector-fitted eddy-current dynamics) or "none" (TF_if = 1).
+    amplifier
+        "coil" (Eq. 16 with L, R and limits) or "ideal" (current follows the clipped demand).
+    sensor
+        "filtered" (first-order, Eq. 19) or "ideal" (no lag).
+    """
+
+    housing: str = "flexible"
+    eddy: str = "fitted"
+    amplifier: str = "coil"
+    sensor: str = "filtered"
+
+    def __post_init__(self) -> None:
+        for name, allowed in (("housing", HOUSING_OPTIONS), ("eddy", EDDY_OPTIONS),
+                              ("amplifier", AMPLIFIER_OPTIONS), ("sensor", SENSOR_OPTIONS)):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"ModelOptions.{name} = {getattr(self, name)!r}: must be one of {allowed}")
+
+
+@dataclass(frozen=True)
+class AmplifierParams:
+    """Amplifier and coil of each actuator group."""
+
+    tilt: AmplifierChannel
+    radial: AmplifierChannel
+    axial: AmplifierChannel
+
+    def channels(self) -> tuple[AmplifierChannel, ...]:
+        """One channel per control axis [theta_x, theta_y, x, y, z]."""
+        return tuple(getattr(self, g) for g in AXIS_GROUPS)
+
+
+@dataclass(frozen=True)
+class ModelParams:
+    """A validated plant description."""
+
+    name: str
+    description: str
+    path: str
+    sha256: str
+    options: ModelOptions
+    rotor: RotorParams
+    bearing: BearingParams
+    housing: HousingParams
+    housing_reduction_cutoff_hz: float
+    amplifier: AmplifierParams
+    sensor: SensorParams
+    provenance: tuple[Provenance, ...]
+
+    def with_options(self, **changes: str) -> "ModelParams":
+        """A copy with some component switches changed, e.g. ``with_options(housing="rigid")``."""
+        return dataclasses.replace(self, options=dataclasses.replace(self.options, **changes))
+
+    def assumptions(self) -> list[Provenance]:
+        """The entries whose source is an assumption."""
+        return [p for p in self.provenance if p.kind == "assumed"]
+
+    def resolved(self) -> dict:
+        """JSON-ready record of the model as used (options, every value in SI, file hash)."""
+        def conv(obj):
+            if dataclasses.is_dataclass(obj):
+                return {f.name: conv(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+            if isinstance(obj, (tuple, list)):
+                return [conv(v) for v in obj]
+            if isinstance(obj, (np.floating, np.integer)):
+                return obj.item()
+            return obj
+        out = conv(self)
+        out["provenance"] = [dataclasses.asdict(p) for p in self.provenance]
+        return out
+
+    def save_resolved(self, path: str | Path) -> None:
+        """Write :meth:`resolved` as JSON (atomically)."""
+        from shfes_opt.io import write_text_atomic
+        write_text_atomic(path, json.dumps(self.resolved(), indent=2, default=float))
+
+
+def _read_dataclass(sec: Section, cls: type, *, overrides: dict | None = None, nonnegative: tuple[str, ...] = (),
+                    signed: tuple[str, ...] = ()) -> typing.Any:
+    """Read the fields of a numeric frozen dataclass from a table keyed by the field names.
+
+    Every float field must be > 0 unless listed in ``nonnegative`` (>= 0) or ``signed`` (any finite value);
+    nested dataclass fields are sub-tables. The dataclass's own validation runs last and its message is
+    reported against the table.
+    """
+    hints = typing.get_type_hints(cls)
+    values = dict(overrides or {})
+    for f in dataclasses.fields(cls):
+        if f.name in values:
+            continue
+        hint = hints[f.name]
+        if dataclasses.is_dataclass(hint):
+            values[f.name] = _read_dataclass(sec.section(f.name), hint)
+        elif hint is int:
+            values[f.name] = sec.number(f.name, integer=True, positive=True)
+        elif hint is str:
+            values[f.name] = sec.string(f.name)
+        else:
+            values[f.name] = sec.number(f.name, positive=f.name not in nonnegative + signed,
+                                        nonnegative=f.name in nonnegative)
+    sec.done()
+    try:
+        return cls(**values)
+    except ValueError as exc:
+        raise sec.table_error(str(exc)) from None
+
+
+def load_model(path: str | Path = DEFAULT_MODEL) -> ModelParams:
+    """Load and validate a plant description.
+
+    Parameters
+    ----------
+    path
+        A ``models/*.toml`` file.
+
+    Raises
+    ------
+    ModelError
+        One-line message naming the file, the key and the value.
+    """
+    data, digest = read_toml(path)
+    record: list[Provenance] = []
+    top = Section(data, "", str(path), record)
+
+    meta = top.section("model")
+    name, description = meta.string("name"), meta.string("description")
+    meta.done()
+
+    o = top.section("options")
+    options = ModelOptions(housing=o.string("housing", HOUSING_OPTIONS), eddy=o.string("eddy", EDDY_OPTIONS),
+                           amplifier=o.string("amplifier", AMPLIFIER_OPTIONS),
+                           sensor=o.string("sensor", SENSOR_OPTIONS))
+    o.done()
+
+    r = top.section("rotor")
+    rotor = RotorParams(mass_kg=r.number("mass_kg", positive=True),
+                        polar_inertia_kg_m2=r.number("polar_inertia_kg_m2", positive=True),
+                        transverse_inertia_kg_m2=r.number("transverse_inertia_kg_m2", positive=True),
+                        balance_grade_m_per_s=r.number("balance_grade_m_per_s", nonnegative=True),
+                        rated_speed_rad_per_s=r.number("rated_speed_rpm", positive=True) * RPM)
+    r.done()
+
+    b = top.section("bearing")
+    kp = {g: b.number(k, negative=True) for g, k in
+          (("tilt", "kp_tilt_n_m_per_rad"), ("radial", "kp_radial_n_per_m"), ("axial", "kp_axial_n_per_m"))}
+    ki = {g: b.number(k, positive=True) for g, k in
+          (("tilt", "ki_tilt_n_m_per_a"), ("radial", "ki_radial_n_per_a"), ("axial", "ki_axial_n_per_a"))}
+    fit = b.section("eddy_fit")
+    fit_settings = dict(fit_order=fit.number("order", integer=True, lo=1, hi=30),
+                        fit_f_min_hz=fit.number("f_min_hz", positive=True),
+                        fit_f_max_hz=fit.number("f_max_hz", positive=True),
+                        fit_n_samples=fit.number("n_samples", integer=True, lo=10, hi=100000))
+    fit.done()
+    if fit_settings["fit_f_max_hz"] <= fit_settings["fit_f_min_hz"]:
+        raise fit.error("f_max_hz", fit_settings["fit_f_max_hz"], "must exceed f_min_hz")
+    eddy_sec = b.section("eddy")
+    eddy = {}
+    for g in ("tilt", "radial", "axial"):
+        e = eddy_sec.section(g)
+        kind = e.string("model", ("fractional", "diffusion"))
+        try:
+            eddy[g] = EddyParams(kind=kind, datum_frequency_hz=e.number("datum_frequency_hz", positive=True),
+                                 datum_magnitude=e.number("datum_magnitude", positive=True, hi=1.0),
+                                 datum_phase_deg=e.number("datum_phase_deg", lo=-89.0, hi=0.0), **fit_settings)
+        except ValueError as exc:
+            raise e.table_error(str(exc)) from None
+        e.done()
+    eddy_sec.done()
+    b.done()
+    bearing = BearingParams(kp_tilt_n_m_per_rad=kp["tilt"], kp_radial_n_per_m=kp["radial"],
+                            kp_axial_n_per_m=kp["axial"], ki_tilt_n_m_per_a=ki["tilt"],
+                            ki_radial_n_per_a=ki["radial"], ki_axial_n_per_a=ki["axial"],
+                            eddy_tilt=eddy["tilt"], eddy_radial=eddy["radial"], eddy_axial=eddy["axial"])
+
+    h = top.section("housing")
+    cutoff = h.number("reduction_cutoff_hz", positive=True)
+    housing = _read_dataclass(h, HousingParams, nonnegative=("added_mass_kg",))
+
+    a = top.section("amplifier")
+    amplifier = AmplifierParams(**{g: _read_dataclass(a.section(g), AmplifierChannel)
+                                   for g in ("tilt", "radial", "axial")})
+    a.done()
+
+    s = top.section("sensor")
+    ro = s.section("runout")
+    harmonics = ro.numbers("harmonics", integer=True, lo=1, hi=100)
+    n = len(harmonics)
+    runout = RunoutParams(harmonics=harmonics, radial_m=ro.numbers("radial_m", length=n, nonnegative=True),
+                          axial_m=ro.numbers("axial_m", length=n, nonnegative=True),
+                          tilt_rad=ro.numbers("tilt_rad", length=n, nonnegative=True))
+    ro.done()
+    sensor = SensorParams(sensitivity_v_per_m=s.number("sensitivity_v_per_m", positive=True),
+                          bandwidth_hz=s.number("bandwidth_hz", positive=True),
+                          probe_radius_m=s.number("probe_radius_m", positive=True), runout=runout)
+    s.done()
+    top.done()
+
+    return ModelParams(name=name, description=description, path=str(path), sha256=digest, options=options,
+                       rotor=rotor, bearing=bearing, housing=housing, housing_reduction_cutoff_hz=cutoff,
+                       amplifier=amplifier, sensor=sensor, provenance=tuple(record))

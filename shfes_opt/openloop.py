@@ -1,0 +1,97 @@
+"""Open-loop plant report: poles, housing modes, eddy fit and a model summary."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from shfes_opt.model import RPM
+from shfes_opt.plant import Plant
+
+
+@dataclass(frozen=True)
+class OpenLoopReport:
+    """Open-loop analysis of the plant at one speed.
+
+    Attributes
+    ----------
+    speed_rpm
+        Spin speed [rpm].
+    poles
+        Open-loop eigenvalues [1/s].
+    housing_modes_hz
+        Stator-alone natural frequencies [Hz]: ``axial``, ``moment`` and ``all``.
+    eddy
+        Per actuator group, the eddy fit's summary.
+    states
+        Number of states per block of the layout.
+    """
+
+    speed_rpm: float
+    poles: np.ndarray
+    housing_modes_hz: dict
+    eddy: dict
+    states: dict
+    model: dict
+    options: dict
+    assumptions: list
+
+    @property
+    def unstable_poles(self) -> np.ndarray:
+        return self.poles[self.poles.real > 0]
+
+    def to_json(self) -> dict:
+        """JSON-ready dictionary (the ``--json`` output of ``shfes-analyze --open-loop``)."""
+        return {
+            "speed_rpm": self.speed_rpm,
+            "poles": [[float(p.real), float(p.imag)] for p in self.poles],
+            "unstable_count": int(self.unstable_poles.size),
+            "housing_modes_hz": self.housing_modes_hz,
+            "eddy_fit": self.eddy["tilt"],
+            "eddy_fits": self.eddy,
+            "n_states": int(sum(self.states.values())),
+            "states": self.states,
+            "options": self.options,
+            "model": self.model,
+            "assumptions": self.assumptions,
+        }
+
+    def to_text(self) -> str:
+        """Human-readable report."""
+        lines = [f"model {self.model['name']} ({self.model['path']}, sha256 {self.model['sha256'][:12]})",
+                 "options: " + ", ".join(f"{k}={v}" for k, v in self.options.items()),
+                 f"speed {self.speed_rpm:g} rpm; {sum(self.states.values())} states: "
+                 + ", ".join(f"{k} {v}" for k, v in self.states.items() if v),
+                 "",
+                 f"housing (stator alone): axial {self.housing_modes_hz['axial']:.1f} Hz, "
+                 f"moment {self.housing_modes_hz['moment']:.1f} Hz (paper Table 4: 96.7, 192); first modes "
+                 + ", ".join(f"{f:.1f}" for f in self.housing_modes_hz["all"][:8]) + " Hz"]
+        for g, e in self.eddy.items():
+            lines.append(f"eddy fit {g:6s}: {e['kind']}, order {e['order']}, at {e['f_hz']:g} Hz |F| = "
+                         f"{e['magnitude']:.3f}, phase {e['phase_deg']:.2f} deg, max rel. error {e['max_rel_error']:.2e}")
+        lines += ["", f"open-loop poles [1/s] ({self.unstable_poles.size} unstable), |s| < 2e4 shown:",
+                  f"{'re':>14s} {'im':>14s} {'f [Hz]':>10s}"]
+        for p in self.poles:
+            if abs(p) < 2e4 and p.imag >= 0:
+                lines.append(f"{p.real:14.4f} {p.imag:14.4f} {abs(p) / (2 * np.pi):10.2f}")
+        lines.append(f"assumed values in this model: {len(self.assumptions)} (see the model file and README)")
+        return "\n".join(lines)
+
+
+def open_loop_report(plant: Plant, speed_rpm: float) -> OpenLoopReport:
+    """Linearise the plant at ``speed_rpm`` [rpm] and collect the open-loop report."""
+    lin = plant.linearize(speed_rpm * RPM)
+    modes = plant.housing_modes
+    m = plant.model
+    return OpenLoopReport(
+        speed_rpm=float(speed_rpm),
+        poles=lin.poles(),
+        housing_modes_hz={"axial": float(modes["axial_hz"]), "moment": float(modes["moment_hz"]),
+                          "all": [float(f) for f in modes["all"]]},
+        eddy={g: fit.summary() for g, fit in plant.eddy_fits.items()},
+        states=plant.layout.sizes(),
+        model={"name": m.name, "path": m.path, "sha256": m.sha256},
+        options={k: getattr(m.options, k) for k in ("housing", "eddy", "amplifier", "sensor")},
+        assumptions=[p.key for p in m.assumptions()],
+    )

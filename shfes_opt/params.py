@@ -1,0 +1,200 @@
+"""Reading and validating parameter files (TOML) into typed values with their sources.
+
+Every number in a model file is an entry ``key = { value = ..., source = "..." }`` whose source starts with
+one of the provenance kinds below. Bad input raises :class:`ModelError`, whose message is one line naming
+the file, the key and the value, so that a CLI can print it and exit 2 without a traceback.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+#: The kinds of source a number may have. "assumed" values are the model's assumptions, listed in the README;
+#: "designed" (set by hand, with the reasoning) and "tuned" (by the optimiser) are for controller files.
+SOURCE_KINDS = ("paper", "derived", "fitted", "assumed", "designed", "tuned")
+
+
+FILE_KEY = "(file)"  #: key of errors about the whole file (unreadable, not TOML)
+
+
+class ModelError(ValueError):
+    """An invalid parameter file: the message names the file, the key and the value."""
+
+    def __init__(self, file: str | Path, key: str, value: Any, reason: str) -> None:
+        self.file = str(file)
+        self.key = key
+        self.value = value
+        self.reason = reason
+        shown = repr(value)
+        if len(shown) > 80:
+            shown = shown[:77] + "..."
+        super().__init__(f"{self.file}: {reason}" if key == FILE_KEY else f"{self.file}: {key} = {shown}: {reason}")
+
+
+@dataclass(frozen=True)
+class Provenance:
+    """Where one number of a parameter file came from."""
+
+    key: str
+    value: Any
+    kind: str
+    source: str
+
+
+class _Missing:
+    def __repr__(self) -> str:
+        return "<missing>"
+
+
+MISSING = _Missing()
+
+
+class Section:
+    """A table of a parameter file being read; records every key it hands out so that leftovers are refused.
+
+    Parameters
+    ----------
+    data
+        The TOML table.
+    path
+        Dotted key of the table inside the file ("" for the top level).
+    file
+        File name used in error messages.
+    record
+        List that collects the :class:`Provenance` of every number read.
+    """
+
+    def __init__(self, data: dict, path: str, file: str, record: list[Provenance]) -> None:
+        self._data = data
+        self._path = path
+        self._file = file
+        self._record = record
+        self._used: set[str] = set()
+
+    def _key(self, key: str) -> str:
+        return f"{self._path}.{key}" if self._path else key
+
+    def error(self, key: str, value: Any, reason: str) -> ModelError:
+        return ModelError(self._file, self._key(key), value, reason)
+
+    def table_error(self, reason: str) -> ModelError:
+        """An error about the table as a whole (e.g. fields that are inconsistent with each other)."""
+        return ModelError(self._file, FILE_KEY, None, f"[{self._path}] {reason}")
+
+    def has(self, key: str) -> bool:
+        return key in self._data
+
+    def _raw(self, key: str) -> Any:
+        if key not in self._data:
+            raise self.error(key, MISSING, "required key is missing")
+        self._used.add(key)
+        return self._data[key]
+
+    def section(self, key: str) -> "Section":
+        raw = self._raw(key)
+        if not isinstance(raw, dict) or ("value" in raw and set(raw) <= {"value", "source"}):
+            raise self.error(key, raw, "expected a table of entries")
+        return Section(raw, self._key(key), self._file, self._record)
+
+    def string(self, key: str, choices: tuple[str, ...] | None = None) -> str:
+        raw = self._raw(key)
+        if not isinstance(raw, str):
+            raise self.error(key, raw, "expected a string")
+        if choices is not None and raw not in choices:
+            raise self.error(key, raw, f"must be one of {', '.join(choices)}")
+        return raw
+
+    def _entry(self, key: str) -> tuple[Any, str]:
+        raw = self._raw(key)
+        if not isinstance(raw, dict) or "value" not in raw:
+            raise self.error(key, raw, 'expected an entry { value = ..., source = "..." }')
+        extra = set(raw) - {"value", "source"}
+        if extra:
+            raise self.error(key, raw, f"unknown field(s) {', '.join(sorted(extra))} in entry")
+        source = raw.get("source")
+        if not isinstance(source, str) or not source.strip():
+            raise self.error(key, raw.get("value"), "entry needs a non-empty source string")
+        kind = source.split(":", 1)[0].strip().lower()
+        if kind not in SOURCE_KINDS or ":" not in source:
+            raise self.error(key, raw.get("value"),
+                             f"source must start with one of {', '.join(k + ':' for k in SOURCE_KINDS)}")
+        return raw["value"], source
+
+    def _check_number(self, key: str, value: Any, *, integer: bool, positive: bool, nonnegative: bool,
+                      negative: bool, lo: float | None, hi: float | None) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.error(key, value, "expected a number")
+        if integer and not (isinstance(value, int) or float(value).is_integer()):
+            raise self.error(key, value, "expected a whole number")
+        v = float(value)
+        if not math.isfinite(v):
+            raise self.error(key, value, "must be finite (NaN and infinity are refused)")
+        if positive and v <= 0:
+            raise self.error(key, value, "must be > 0")
+        if nonnegative and v < 0:
+            raise self.error(key, value, "must be >= 0")
+        if negative and v >= 0:
+            raise self.error(key, value, "must be < 0")
+        if lo is not None and v < lo:
+            raise self.error(key, value, f"must be >= {lo:g}")
+        if hi is not None and v > hi:
+            raise self.error(key, value, f"must be <= {hi:g}")
+        return int(v) if integer else v
+
+    def number(self, key: str, *, integer: bool = False, positive: bool = False, nonnegative: bool = False,
+               negative: bool = False, lo: float | None = None, hi: float | None = None) -> float:
+        """Read one number entry and record its provenance."""
+        value, source = self._entry(key)
+        v = self._check_number(key, value, integer=integer, positive=positive, nonnegative=nonnegative,
+                               negative=negative, lo=lo, hi=hi)
+        self._record.append(Provenance(self._key(key), v, source.split(":", 1)[0].strip().lower(), source))
+        return v
+
+    def numbers(self, key: str, *, length: int | None = None, integer: bool = False, positive: bool = False,
+                nonnegative: bool = False, lo: float | None = None, hi: float | None = None) -> tuple:
+        """Read a list-of-numbers entry and record its provenance."""
+        value, source = self._entry(key)
+        if not isinstance(value, list):
+            raise self.error(key, value, "expected a list of numbers")
+        if length is not None and len(value) != length:
+            raise self.error(key, value, f"expected {length} numbers, got {len(value)}")
+        out = tuple(self._check_number(key, v, integer=integer, positive=positive, nonnegative=nonnegative,
+                                       negative=False, lo=lo, hi=hi) for v in value)
+        self._record.append(Provenance(self._key(key), list(out), source.split(":", 1)[0].strip().lower(), source))
+        return out
+
+    def done(self) -> None:
+        """Refuse keys of this table that nobody read."""
+        for key in self._data:
+            if key not in self._used:
+                raise self.error(key, self._data[key], "unknown key")
+
+
+def read_toml(path: str | Path) -> tuple[dict, str]:
+    """Parse a TOML file; return its table and the SHA-256 of its bytes.
+
+    Raises
+    ------
+    ModelError
+        When the file cannot be read or is not valid TOML.
+    """
+    p = Path(path)
+    try:
+        blob = p.read_bytes()
+    except OSError as exc:
+        raise ModelError(p, FILE_KEY, str(p), f"cannot be read: {exc.strerror or exc}") from None
+    try:
+        data = tomllib.loads(blob.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ModelError(p, FILE_KEY, str(p), f"is not valid TOML: {exc}") from None
+    return data, hashlib.sha256(blob).hexdigest()

@@ -1,0 +1,256 @@
+"""Assembly of the whole electromechanical plant as one CasADi symbolic model.
+
+The plant is an ODE (a DAE without algebraic variables: the amplifier voltage, the only quantity defined
+implicitly in Eq. (16), is an explicit saturated function of the states and inputs)
+
+    x' = f(x, v_cmd, runout, f_imbalance, omega)
+
+with the state vector laid out by :class:`StateLayout`:
+
+==============  ==========================================================  =========================
+block           meaning                                                     equations
+==============  ==========================================================  =========================
+rotor_q         flywheel ``[theta_x, theta_y, x, y, z]`` [rad, m]           Eq. (14)-(15)
+rotor_v         their rates [rad/s, m/s]                                    Eq. (14)-(15)
+housing_q       housing coordinates (modal, reduced; or all 144 DOF)        Eq. (7), (9)
+housing_v       their rates
+eddy            states of the fitted eddy-current transfer functions        Eq. (5)-(6)
+coil_current    coil currents [A]                                           Eq. (16)-(18)
+sensor          sensor output voltages [V]                                  Eq. (19)
+==============  ==========================================================  =========================
+
+Inputs: ``v_cmd`` (5 controller voltage commands [V]), ``runout`` (5, [rad, m], Eq. 20), ``f_imbalance``
+(5 generalised forces on the rotor [N m, N], Eq. 14) and ``omega`` (spin speed [rad/s]). The operating point
+is the levitated equilibrium: every state and input zero, amplifiers unsaturated.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from shfes_opt.components import amplifier as amp
+from shfes_opt.components import housing as hsg
+from shfes_opt.components.bearing import AXIS_GROUPS
+from shfes_opt.components.eddy import EddyFit, fit_eddy
+from shfes_opt.model import ModelParams
+
+INPUT_NAMES = ("x", "v_cmd", "runout", "f_imbalance", "omega")
+OUTPUT_NAMES = ("xdot", "u_sensor", "v_amp", "i_coil", "q_rotor", "q_bearing", "f_bearing")
+
+
+@dataclass(frozen=True)
+class StateLayout:
+    """Names and slices of the plant's state vector."""
+
+    blocks: tuple[tuple[str, int], ...]
+
+    @property
+    def n(self) -> int:
+        return sum(size for _, size in self.blocks)
+
+    def __getitem__(self, name: str) -> slice:
+        start = 0
+        for block, size in self.blocks:
+            if block == name:
+                return slice(start, start + size)
+            start += size
+        raise KeyError(f"no state block {name!r}; blocks are {[b for b, _ in self.blocks]}")
+
+    def sizes(self) -> dict[str, int]:
+        return dict(self.blocks)
+
+    def names(self) -> list[str]:
+        """One name per state, e.g. ``rotor_q[theta_x]`` or ``housing_q[3]``."""
+        axes = ("theta_x", "theta_y", "x", "y", "z")
+        out = []
+        for block, size in self.blocks:
+            labels = axes if size == 5 and block in ("rotor_q", "rotor_v", "coil_current", "sensor") else range(size)
+            out.extend(f"{block}[{k}]" for k in labels)
+        return out
+
+
+@dataclass(frozen=True)
+class LinearPlant:
+    """Linearisation of the plant at one spin speed about the levitated equilibrium.
+
+    ``x' = A x + B_v v_cmd + B_r runout + B_f f_imbalance``; ``u_sensor = C_u x + D_ur runout``;
+    ``v_amp = C_V x + D_Vv v_cmd``; ``i_coil = C_i x + D_iv v_cmd``.
+    """
+
+    omega_rad_per_s: float
+    A: np.ndarray
+    B_v: np.ndarray
+    B_r: np.ndarray
+    B_f: np.ndarray
+    C_u: np.ndarray
+    D_ur: np.ndarray
+    C_V: np.ndarray
+    D_Vv: np.ndarray
+    C_i: np.ndarray
+    D_iv: np.ndarray
+
+    def poles(self) -> np.ndarray:
+        """Eigenvalues of A [1/s], sorted by real part, then imaginary part."""
+        lam = np.linalg.eigvals(self.A)
+        return lam[np.lexsort((lam.imag, lam.real))]
+
+
+@dataclass(frozen=True)
+class Plant:
+    """The assembled plant: one CasADi function, its state layout and its linearisation.
+
+    Build with :func:`build_plant`.
+    """
+
+    model: ModelParams
+    layout: StateLayout
+    function: ca.Function
+    linear_function: ca.Function
+    eddy_fits: dict[str, EddyFit] = field(repr=False)
+    housing_model: "hsg.HousingModel | None" = field(repr=False)
+    housing_reduced: "hsg.ReducedHousing | None" = field(repr=False)
+
+    def linearize(self, omega_rad_per_s: float) -> LinearPlant:
+        """Exact (CasADi Jacobian) linearisation at spin speed ``omega_rad_per_s`` [rad/s]."""
+        out = self.linear_function(omega_rad_per_s)
+        mats = [np.array(m, dtype=float) for m in out]
+        return LinearPlant(float(omega_rad_per_s), *mats)
+
+    def dae(self) -> dict:
+        """The plant as a CasADi DAE dict ``{x, p, ode}`` for ``ca.integrator``; p = [v_cmd, runout, f_imb, omega]."""
+        x = ca.MX.sym("x", self.layout.n)
+        p = ca.MX.sym("p", 16)
+        res = self.function(x=x, v_cmd=p[0:5], runout=p[5:10], f_imbalance=p[10:15], omega=p[15])
+        return {"x": x, "p": p, "ode": res["xdot"]}
+
+    @cached_property
+    def housing_modes(self) -> dict | None:
+        """The stator's modes alone (bearing mass included, no magnetic coupling), as Table 4 [Hz]."""
+        if self.housing_model is None:
+            return None
+        return hsg.classify_modes(self.housing_model)
+
+
+def _eddy_blocks(fits: list[EddyFit]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Block-diagonal state space of the five per-axis eddy transfer functions (input i, output effective i)."""
+    n = sum(f.A.shape[0] for f in fits)
+    A = np.zeros((n, n))
+    B = np.zeros((n, 5))
+    C = np.zeros((5, n))
+    D = np.zeros((5, 5))
+    k = 0
+    for axis, f in enumerate(fits):
+        m = f.A.shape[0]
+        A[k:k + m, k:k + m] = f.A
+        B[k:k + m, axis] = np.asarray(f.B).ravel()
+        C[axis, k:k + m] = np.asarray(f.C).ravel()
+        D[axis, axis] = float(np.asarray(f.D).ravel()[0])
+        k += m
+    return A, B, C, D
+
+
+def build_plant(model: ModelParams) -> Plant:
+    """Assemble the plant's CasADi function from validated model parameters.
+
+    Parameters
+    ----------
+    model
+        Parameters from :func:`shfes_opt.model.load_model`; ``model.options`` selects the components
+        (rigid, reduced or full housing; fitted or no eddy currents; coil or ideal amplifier; filtered or ideal
+        sensor).
+    """
+    opts = model.options
+    rotor, bearing, sensor = model.rotor, model.bearing, model.sensor
+    channels = model.amplifier.channels()
+
+    # Housing: second-order form M q'' + C q' + K q = -T^T f_em, in whichever coordinates the option selects.
+    # The stator FEM is built even for a rigid-housing study: its modes (Table 4) are reported either way.
+    housing_model = hsg.build_housing(model.housing)
+    reduced = None
+    if opts.housing == "rigid":
+        n_h = 0
+        minv = k_h = c_h = np.zeros((0, 0))
+        t_map = s_map = np.zeros((5, 0))
+    elif opts.housing == "full":
+        n_h = housing_model.M.shape[0]
+        minv = np.linalg.inv(housing_model.M)
+        k_h, c_h = housing_model.K, housing_model.C
+        t_map, s_map = housing_model.bearing_map, housing_model.sensor_map
+    else:
+        reduced = hsg.reduce(housing_model, model.housing_reduction_cutoff_hz)
+        n_h = reduced.n
+        minv = np.linalg.inv(reduced.M_r)
+        k_h, c_h = reduced.K_r, reduced.C_r
+        t_map, s_map = reduced.bearing_map_r, reduced.sensor_map_r
+
+    groups = sorted(set(AXIS_GROUPS))
+    fits = {g: fit_eddy(bearing.eddy(g) if opts.eddy == "fitted" else replace(bearing.eddy(g), kind="none"))
+            for g in groups}
+    e_a, e_b, e_c, e_d = _eddy_blocks([fits[g] for g in AXIS_GROUPS])
+    n_e = e_a.shape[0]
+    n_i = 5 if opts.amplifier == "coil" else 0
+    n_s = 5 if opts.sensor == "filtered" else 0
+
+    layout = StateLayout((("rotor_q", 5), ("rotor_v", 5), ("housing_q", n_h), ("housing_v", n_h),
+                          ("eddy", n_e), ("coil_current", n_i), ("sensor", n_s)))
+
+    x = ca.SX.sym("x", layout.n)
+    v_cmd = ca.SX.sym("v_cmd", 5)
+    runout = ca.SX.sym("runout", 5)
+    f_imb = ca.SX.sym("f_imbalance", 5)
+    omega = ca.SX.sym("omega")
+
+    q_f, v_f = x[layout["rotor_q"]], x[layout["rotor_v"]]
+    q_h, v_h = x[layout["housing_q"]], x[layout["housing_v"]]
+    e = x[layout["eddy"]]
+
+    if n_i:
+        i_coil = x[layout["coil_current"]]
+        di_dt, v_amp = amp.coil_model(channels, v_cmd, i_coil)
+    else:
+        i_coil = amp.ideal_current(channels, v_cmd)
+        di_dt = ca.SX(0, 1)
+        v_amp = np.array([c.resistance_ohm for c in channels]) * i_coil  # quasi-static: no inductance
+
+    e_dot = ca.mtimes(e_a, e) + ca.mtimes(e_b, i_coil)
+    i_eff = ca.mtimes(e_c, e) + ca.mtimes(e_d, i_coil)
+
+    q_bearing = ca.mtimes(t_map, q_h) if n_h else ca.SX.zeros(5)
+    q_sensed_stator = ca.mtimes(s_map, q_h) if n_h else ca.SX.zeros(5)
+    f_em = bearing.kp() * (q_bearing - q_f) + bearing.ki() * i_eff                       # Eq. (5)
+
+    a_f = rotor.acceleration(v_f, f_em + f_imb, omega)                                     # Eq. (14)
+    if n_h:
+        a_h = -ca.mtimes(minv @ c_h, v_h) - ca.mtimes(minv @ k_h, q_h) - ca.mtimes(minv @ t_map.T, f_em)  # (7)
+    else:
+        a_h = ca.SX(0, 1)
+
+    gains = sensor.gains()
+    measured = gains * (q_sensed_stator - q_f + runout)                                    # Eq. (19)
+    if n_s:
+        u_s = x[layout["sensor"]]
+        u_dot = (measured - u_s) / sensor.time_constant_s
+    else:
+        u_s = measured
+        u_dot = ca.SX(0, 1)
+
+    xdot = ca.vertcat(v_f, a_f, v_h, a_h, e_dot, di_dt, u_dot)
+    function = ca.Function("plant", [x, v_cmd, runout, f_imb, omega],
+                           [xdot, u_s, v_amp, i_coil, q_f, q_bearing, f_em], list(INPUT_NAMES), list(OUTPUT_NAMES))
+
+    # Linearisation about the equilibrium (all zero), speed left symbolic: one build serves every speed.
+    signals = ca.vertcat(x, v_cmd, runout, f_imb)
+    jac = lambda out, wrt: ca.substitute(ca.jacobian(out, wrt), signals, ca.DM.zeros(signals.numel()))  # noqa: E731
+    linear_function = ca.Function(
+        "plant_linear", [omega],
+        [jac(xdot, x), jac(xdot, v_cmd), jac(xdot, runout), jac(xdot, f_imb),
+         jac(u_s, x), jac(u_s, runout), jac(v_amp, x), jac(v_amp, v_cmd), jac(i_coil, x), jac(i_coil, v_cmd)],
+        ["omega"], ["A", "B_v", "B_r", "B_f", "C_u", "D_ur", "C_V", "D_Vv", "C_i", "D_iv"])
+
+    return Plant(model=model, layout=layout, function=function, linear_function=linear_function,
+                 eddy_fits=fits, housing_model=housing_model, housing_reduced=reduced)
+

@@ -1,0 +1,276 @@
+"""Housing FEM: topology, maps, damping, calibration (Table 4, Sec. 5.1) and the reduced model."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+
+from shfes_opt.components import housing as hsg
+
+WEIGHT_N = 5443 * 9.81
+ROTOR_MASS = np.diag([1565.0, 1565.0, 5443.0, 5443.0, 5443.0])   # [theta_x, theta_y, x, y, z]
+KP = np.array([2.737e6, 2.737e6, 1.858e6, 1.858e6, 2.599e7])       # |Table 2|
+
+
+@pytest.fixture(scope="module")
+def calibrated() -> hsg.HousingParams:
+    return hsg.calibrate(hsg.example_params())
+
+
+@pytest.fixture(scope="module")
+def model(calibrated) -> hsg.HousingModel:
+    return hsg.build_housing(calibrated)
+
+
+@pytest.fixture(scope="module")
+def reduced(model) -> hsg.ReducedHousing:
+    return hsg.reduce(model, 2000.0)
+
+
+def ring_rigid_motion(model, theta, translation):
+    """Nodal DOFs of a rigid motion (rotation vector `theta`, `translation`) of the bearing octagon only."""
+    u = np.zeros(model.n_dof)
+    for n in hsg.BEARING_NODES:
+        d = model.node_coords_m[n - 1] - model.bearing_centre_m
+        u[model.dof(n, "x"):model.dof(n, "x") + 3] = translation + np.cross(theta, d)
+    return u
+
+
+# ----------------------------------------------------------------------------- topology
+
+def test_topology_28_nodes_144_dof_4_grounded(model):
+    assert model.node_coords_m.shape == (28, 3)
+    assert model.grounded_nodes == (1, 9, 16, 23)
+    assert len(model.free_nodes) == 24
+    assert model.M.shape == model.K.shape == model.C.shape == (144, 144)
+    assert np.allclose(model.node_coords_m[[n - 1 for n in model.grounded_nodes], 2], 0.0)
+    used = {n for i, j, _ in model.elements for n in (i, j)}
+    assert used == set(range(1, 29))
+    assert model.dof_labels[model.dof(6, "z")] == "N6.z"
+    assert model.dof(2, "x") == 0 and model.dof(28, "theta_z") == 143
+
+
+def test_bearing_octagon_nodes_at_table3_angles(model):
+    p = model.params
+    for k, n in enumerate(hsg.BEARING_NODES):
+        x, y, z = model.node_coords_m[n - 1]
+        assert math.degrees(math.atan2(y, x)) % 360 == pytest.approx(45.0 * k, abs=1e-9)
+        assert math.hypot(x, y) == pytest.approx(p.bearing_radius_m, rel=1e-12)
+        assert z == pytest.approx(p.column_height_m - p.hanger_length_m, rel=1e-12)
+    assert np.allclose(model.bearing_centre_m[:2], 0.0, atol=1e-12)
+    solid = [e for e in model.elements if e[2] == "solid"]
+    ring = {frozenset(e[:2]) for e in solid if {e[0], e[1]} <= set(hsg.BEARING_NODES)}
+    assert len(ring) == 8
+
+
+def test_matrices_symmetric_k_positive_definite(model):
+    assert np.array_equal(model.K, model.K.T)
+    assert np.array_equal(model.M, model.M.T)
+    assert np.linalg.eigvalsh(model.K).min() > 0.0
+    assert np.linalg.eigvalsh(model.M).min() > 0.0
+
+
+def test_bearing_and_added_mass_are_lumped_as_stated(calibrated):
+    bare = hsg.build_housing(replace(calibrated, bearing_mass_kg=1.0, added_mass_kg=0.0))
+    full = hsg.build_housing(calibrated)
+    dm = full.M - bare.M
+    for axis in ("x", "y", "z"):
+        u = np.zeros(bare.n_dof)
+        u[[bare.dof(n, axis) for n in bare.free_nodes]] = 1.0
+        assert u @ dm @ u == pytest.approx(calibrated.bearing_mass_kg - 1.0 + calibrated.added_mass_kg, rel=1e-12)
+    ring = [bare.dof(n, "z") for n in hsg.BEARING_NODES]
+    assert np.diag(dm)[ring] == pytest.approx([(calibrated.bearing_mass_kg - 1.0) / 8] * 8, rel=1e-12)
+
+
+# ----------------------------------------------------------------------------- damping
+
+def test_rayleigh_ratios_exact_at_60_and_100_hz(model):
+    a, b = model.rayleigh
+    assert hsg.rayleigh_damping_ratio(a, b, 60.0) == pytest.approx(0.02, rel=1e-12)
+    assert hsg.rayleigh_damping_ratio(a, b, 100.0) == pytest.approx(0.01, rel=1e-12)
+    w1, w2 = 2 * math.pi * 60.0, 2 * math.pi * 100.0      # zeta = a / (2 w) + b w / 2 by hand
+    assert a / (2 * w1) + b * w1 / 2 == pytest.approx(0.02, rel=1e-12)
+    assert a / (2 * w2) + b * w2 / 2 == pytest.approx(0.01, rel=1e-12)
+    # the damping matrix gives every mode max(Rayleigh ratio, floor), and stays modal (Phi^T C Phi diagonal)
+    f, phi = hsg.natural_frequencies(model)
+    w = 2 * math.pi * f
+    cm = phi.T @ model.C @ phi
+    assert np.allclose(cm - np.diag(np.diag(cm)), 0, atol=1e-9 * np.abs(cm).max())
+    zeta = np.diag(cm) / (2 * w)
+    expected = np.maximum(a / (2 * w) + b * w / 2, model.params.damping_floor_zeta)
+    assert zeta == pytest.approx(expected, rel=1e-9)
+    low = f < 200.0
+    assert zeta[low] == pytest.approx(np.maximum(a / (2 * w[low]) + b * w[low] / 2, 0.005), rel=1e-9)
+    assert zeta.min() == pytest.approx(model.params.damping_floor_zeta, rel=1e-9)   # passive: C >= 0
+    assert np.linalg.eigvalsh(model.C).min() > -1e-9 * np.abs(model.C).max()
+
+
+def test_papers_damping_data_give_negative_damping_above_205_hz():
+    # Eq. (9) with 2 % at 60 Hz and 1 % at 100 Hz: zeta falls faster than 1/w, so b < 0 and
+    # zeta(w) = a / (2 w) + b w / 2 crosses zero at w0 = sqrt(-a / b). A hazard to know about.
+    a, b = hsg.rayleigh_coefficients(0.02, 60.0, 0.01, 100.0)
+    assert a > 0.0 > b
+    f0 = math.sqrt(-a / b) / (2 * math.pi)
+    assert f0 == pytest.approx(204.94, rel=1e-4)
+    assert hsg.rayleigh_damping_ratio(a, b, 1.01 * f0) < 0.0 < hsg.rayleigh_damping_ratio(a, b, 0.99 * f0)
+
+
+# ----------------------------------------------------------------------------- maps
+
+def test_bearing_map_resultant_equals_generalised_force(model):
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        f_gen = rng.normal(size=5) * np.array([1e4, 1e4, 1e5, 1e5, 1e5])   # [Mx, My, Fx, Fy, Fz]
+        nodal = model.bearing_map.T @ f_gen
+        force, moment = np.zeros(3), np.zeros(3)
+        for n in model.free_nodes:
+            fn = nodal[model.dof(n, "x"):model.dof(n, "x") + 3]
+            assert np.all(nodal[model.dof(n, "theta_x"):model.dof(n, "theta_x") + 3] == 0.0)
+            force += fn
+            moment += np.cross(model.node_coords_m[n - 1] - model.bearing_centre_m, fn)
+        scale = np.abs(f_gen).max()
+        assert np.allclose(force, f_gen[2:], rtol=0, atol=1e-12 * scale)
+        assert np.allclose(moment, [f_gen[0], f_gen[1], 0.0], rtol=0, atol=1e-12 * scale)
+
+
+@pytest.mark.parametrize("name", ["bearing_map", "sensor_map"])
+def test_maps_return_a_rigid_ring_motion(model, name):
+    t = getattr(model, name)
+    theta = np.array([2e-4, -3e-4, 5e-4])          # theta_z must not leak into the five coordinates
+    trans = np.array([1e-5, -2e-5, 3e-5])
+    q = t @ ring_rigid_motion(model, theta, trans)
+    assert q == pytest.approx([theta[0], theta[1], *trans], rel=1e-12, abs=1e-18)
+
+
+def test_tilt_sign_follows_the_right_hand_rule(model):
+    r = model.params.bearing_radius_m
+    tilt_x = ring_rigid_motion(model, np.array([1e-4, 0.0, 0.0]), np.zeros(3))
+    tilt_y = ring_rigid_motion(model, np.array([0.0, 1e-4, 0.0]), np.zeros(3))
+    assert tilt_x[model.dof(8, "z")] == pytest.approx(r * 1e-4, rel=1e-12)    # +theta_x lifts +y
+    assert tilt_y[model.dof(6, "z")] == pytest.approx(-r * 1e-4, rel=1e-12)   # +theta_y lowers +x
+    for t in (model.sensor_map, model.bearing_map):
+        assert (t @ tilt_x)[0] == pytest.approx(1e-4, rel=1e-12)
+        assert (t @ tilt_y)[1] == pytest.approx(1e-4, rel=1e-12)
+    # Table 3: theta_x from the z probes at N8, N22; theta_y from N15, N6.
+    u = np.zeros(model.n_dof)
+    u[model.dof(8, "z")], u[model.dof(22, "z")] = r * 1e-4, -r * 1e-4
+    u[model.dof(6, "z")], u[model.dof(15, "z")] = -r * 2e-4, r * 2e-4
+    assert (model.sensor_map @ u)[:2] == pytest.approx([1e-4, 2e-4], rel=1e-12)
+
+
+def test_sensor_map_uses_table3_nodes_only(model):
+    s = model.sensor_map
+    used = {int(model.dof_labels[j].split(".")[0][1:]) for j in np.flatnonzero(np.any(s != 0, axis=0))}
+    assert used == {6, 8, 15, 22}
+
+
+# ----------------------------------------------------------------------------- calibration (Table 4, Sec. 5.1)
+
+def test_calibrated_model_hits_table4_and_sag(model):
+    c = hsg.classify_modes(model)
+    assert c["axial_hz"] == pytest.approx(96.7, rel=1e-2)
+    assert c["moment_hz"] == pytest.approx(192.0, rel=1e-2)
+    assert hsg.static_sag(model, WEIGHT_N) == pytest.approx(0.13e-3, rel=2e-2)
+    assert c["all"] == sorted(c["all"]) and len(c["all"]) == 144
+
+
+def test_identified_modes_move_the_bearing_as_named(model):
+    c = hsg.classify_modes(model)
+    _, phi = hsg.natural_frequencies(model)
+    u = hsg.bearing_motion(model, phi)
+    ax, mo = u[:, c["axial_index"]], u[:, c["moment_index"]]
+    assert ax[4] ** 2 > 0.95 * ax @ ax
+    assert ax[0] ** 2 + ax[1] ** 2 + ax[2] ** 2 + ax[3] ** 2 < 0.05 * ax @ ax
+    assert mo[0] ** 2 + mo[1] ** 2 > 0.8 * mo @ mo
+
+
+def test_sag_is_the_compliance_times_the_load(model):
+    t = model.bearing_map
+    u = np.linalg.solve(model.K, t.T @ np.array([0, 0, 0, 0, -WEIGHT_N]))
+    z_mean = np.mean([u[model.dof(n, "z")] for n in hsg.BEARING_NODES])
+    assert hsg.static_sag(model, WEIGHT_N) == pytest.approx(-z_mean, rel=1e-12)
+    assert hsg.static_sag(model, 2 * WEIGHT_N) == pytest.approx(2 * hsg.static_sag(model, WEIGHT_N), rel=1e-12)
+
+
+def test_uncalibrated_model_misses_the_targets():
+    c = hsg.classify_modes(hsg.build_housing(hsg.example_params()))
+    assert abs(c["axial_hz"] / 96.7 - 1) > 0.1      # so the calibration test above means something
+
+
+# ----------------------------------------------------------------------------- reduction
+
+def test_reduced_model_is_orthonormal_and_keeps_the_low_modes(model, reduced):
+    n = reduced.n
+    assert reduced.basis.shape == (144, n)
+    assert np.allclose(reduced.basis.T @ model.M @ reduced.basis, np.eye(n), atol=1e-9)
+    kr = reduced.basis.T @ model.K @ reduced.basis
+    assert np.allclose(kr, reduced.K_r, rtol=0, atol=1e-9 * np.abs(kr).max())
+    assert np.count_nonzero(reduced.K_r - np.diag(np.diag(reduced.K_r))) == 0
+    w_r = np.sqrt(np.diag(reduced.K_r))
+    assert np.allclose(reduced.C_r, np.diag(2 * hsg.modal_damping_ratios(model.params, w_r / (2 * np.pi)) * w_r))
+    kept_c = reduced.basis[:, :reduced.n_modes_kept].T @ model.C @ reduced.basis[:, :reduced.n_modes_kept]
+    assert np.allclose(kept_c, reduced.C_r[:reduced.n_modes_kept, :reduced.n_modes_kept],
+                       atol=1e-8 * np.abs(kept_c).max())     # the kept modes' damping is the full model's
+    f_full, _ = hsg.natural_frequencies(model)
+    kept = f_full[f_full < reduced.cutoff_hz]
+    assert reduced.n_modes_kept == len(kept) and n == len(kept) + 5
+    assert reduced.frequencies_hz[:len(kept)] == pytest.approx(kept, rel=1e-9)
+    assert np.allclose(reduced.bearing_map_r, model.bearing_map @ reduced.basis)
+    assert np.allclose(reduced.sensor_map_r, model.sensor_map @ reduced.basis)
+
+
+@pytest.mark.parametrize("cutoff_hz", [300.0, 2000.0])
+def test_reduced_model_keeps_the_static_bearing_compliance(model, cutoff_hz):
+    red = hsg.reduce(model, cutoff_hz)
+    full = hsg.bearing_compliance(model)
+    comp = red.bearing_map_r @ np.diag(1.0 / np.diag(red.K_r)) @ red.bearing_map_r.T
+    assert np.allclose(comp, full, rtol=0, atol=1e-9 * np.abs(full).max())
+    if cutoff_hz < 1000.0:
+        # Modal truncation alone (no static correction) misses it: the check has teeth.
+        k = red.n_modes_kept
+        trunc = red.bearing_map_r[:, :k] @ np.diag(1.0 / np.diag(red.K_r)[:k]) @ red.bearing_map_r[:, :k].T
+        assert abs(trunc[4, 4] / full[4, 4] - 1) > 1e-3
+
+
+def coupled_eigenvalues(m_h, k_h, t, kp):
+    """Undamped housing + rigid rotor coupled by f = Kp (T q - q_f) (Eq. 5; -f on the housing, Eq. 7)."""
+    n = m_h.shape[0]
+    kd = np.diag(kp)
+    m = sla.block_diag(m_h, ROTOR_MASS)
+    k = np.block([[k_h + t.T @ kd @ t, -t.T @ kd], [-kd @ t, kd]])
+    return sla.eigh(k, m, eigvals_only=True)
+
+
+@pytest.mark.parametrize("sign", [+1.0, -1.0])
+def test_reduced_and_full_coupled_systems_agree_below_1khz(model, reduced, sign):
+    lam_full = coupled_eigenvalues(model.M, model.K, model.bearing_map, sign * KP)
+    lam_red = coupled_eigenvalues(reduced.M_r, reduced.K_r, reduced.bearing_map_r, sign * KP)
+    limit = (2 * math.pi * 1000.0) ** 2
+    low_full = lam_full[np.abs(lam_full) < limit]
+    low_red = lam_red[np.abs(lam_red) < limit]
+    assert len(low_full) == len(low_red) > 10
+    if sign < 0:
+        assert np.sum(low_full < 0) == 5        # Table 2's negative stiffness: five unstable real pairs
+    # Modal truncation without the static correction is off by about 1.3e-5 here; with it, 1e-11.
+    f_full, f_red = np.sqrt(np.abs(low_full)), np.sqrt(np.abs(low_red))
+    assert f_red == pytest.approx(f_full, rel=5e-7)
+    assert low_red == pytest.approx(low_full, rel=1e-6)
+
+
+# ----------------------------------------------------------------------------- validation
+
+@pytest.mark.parametrize("field, value", [("youngs_modulus_pa", 0.0), ("column_height_m", -1.0),
+                                          ("bearing_mass_kg", math.nan), ("added_mass_kg", -1.0),
+                                          ("damping_zeta_1", math.inf), ("i_beam_stiffness_factor", 0.0)])
+def test_params_reject_non_physical_values(field, value):
+    with pytest.raises(ValueError, match=field):
+        replace(hsg.example_params(), **{field: value})
+
+
+def test_rayleigh_coefficients_reject_equal_frequencies():
+    with pytest.raises(ValueError, match="f1_hz"):
+        hsg.rayleigh_coefficients(0.02, 60.0, 0.01, 60.0)

@@ -1,0 +1,110 @@
+"""The assembled plant: CasADi linearisation against finite differences, component poles against closed forms,
+saturation, and the reduced housing against the full 144-DOF one."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from shfes_opt.model import RPM
+from shfes_opt.plant import build_plant
+
+
+def _f(plant, x, v=None, r=None, fi=None, w=0.0):
+    z = np.zeros(5)
+    out = plant.function(x=x, v_cmd=z if v is None else v, runout=z if r is None else r,
+                         f_imbalance=z if fi is None else fi, omega=w)
+    return {k: np.array(val, dtype=float).ravel() for k, val in out.items()}
+
+
+def test_linearisation_matches_central_differences(plant):
+    """A, B of CasADi's Jacobians against central differences of the nonlinear function (unsaturated)."""
+    w = 5000 * RPM
+    lin = plant.linearize(w)
+    n = plant.layout.n
+    rng = np.random.default_rng(0)
+    scale = np.full(n, 1e-6)                                    # small states: far from any limit
+    cols = rng.choice(n, size=min(n, 25), replace=False)
+    for j in cols:
+        e = np.zeros(n)
+        e[j] = scale[j]
+        fd = (_f(plant, e, w=w)["xdot"] - _f(plant, -e, w=w)["xdot"]) / (2 * scale[j])
+        ref = lin.A[:, j]
+        assert np.allclose(fd, ref, rtol=1e-6, atol=1e-9 * np.abs(lin.A).max()), j
+    for j in range(5):
+        e = np.zeros(5)
+        e[j] = 1e-3
+        fd = (_f(plant, np.zeros(n), v=e, w=w)["xdot"] - _f(plant, np.zeros(n), v=-e, w=w)["xdot"]) / 2e-3
+        np.testing.assert_allclose(fd, lin.B_v[:, j], rtol=1e-7, atol=1e-9 * np.abs(lin.B_v).max())
+        fd = (_f(plant, np.zeros(n), r=e * 1e-3, w=w)["u_sensor"]
+              - _f(plant, np.zeros(n), r=-e * 1e-3, w=w)["u_sensor"]) / 2e-6
+        np.testing.assert_allclose(fd, lin.D_ur[:, j], rtol=1e-7, atol=1e-9 * np.abs(lin.D_ur).max())
+
+
+def test_amplifier_and_sensor_poles(model, rigid_plant):
+    """The coil loop's pole is -(K_PA + R)/L per channel (Eq. 16) and the sensor's -2 pi 10 kHz (Eq. 19)."""
+    poles = rigid_plant.linearize(0.0).poles()
+    for ch in model.amplifier.channels():
+        p = -(ch.gain_v_per_a + ch.resistance_ohm) / ch.inductance_h
+        assert np.min(np.abs(poles - p)) < 1e-6 * abs(p)
+    p = -2 * np.pi * model.sensor.bandwidth_hz
+    assert np.sum(np.abs(poles - p) < 1e-6 * abs(p)) == 5
+
+
+def test_amplifier_static_gain_and_saturation(model, rigid_plant):
+    """Steady current K_PA G_PA v/(K_PA + R) (Eq. 16) inside the limits; demand and voltage clip at the limits."""
+    lay = rigid_plant.layout
+    ch = model.amplifier.channels()
+    v = np.array([0.1, -0.2, 0.3, -0.1, 0.05])
+    x = np.zeros(lay.n)
+    i_ss = np.array([c.static_gain_a_per_v for c in ch]) * v
+    x[lay["coil_current"]] = i_ss
+    out = _f(rigid_plant, x, v=v)
+    np.testing.assert_allclose(out["xdot"][lay["coil_current"]], 0, atol=1e-9)
+    np.testing.assert_allclose(out["v_amp"], [c.resistance_ohm for c in ch] * i_ss, rtol=1e-12)
+    # a huge command: demand clipped to the current limit, voltage to the voltage limit
+    big = np.full(5, 1e3)
+    out = _f(rigid_plant, np.zeros(lay.n), v=big)
+    np.testing.assert_allclose(out["v_amp"], [c.voltage_limit_v for c in ch])
+    x[lay["coil_current"]] = [c.current_limit_a for c in ch]
+    out = _f(rigid_plant, x, v=big)        # demand == limit == current: the error is zero
+    np.testing.assert_allclose(out["v_amp"], 0, atol=1e-9)
+
+
+def test_sensor_reads_relative_motion_with_runout(model, rigid_plant):
+    """Ideal-sensor output G_sn (q_s - q_f + q_r), Eq. (19), with the tilt gain G_sn r_probe."""
+    p = build_plant(model.with_options(housing="rigid", sensor="ideal"))
+    lay = p.layout
+    x = np.zeros(lay.n)
+    q = np.array([1e-5, -2e-5, 3e-5, -4e-5, 5e-5])
+    r = np.array([2e-6, 1e-6, -1e-6, 4e-6, 1e-6])
+    x[lay["rotor_q"]] = q
+    out = _f(p, x, r=r)
+    g = model.sensor.sensitivity_v_per_m
+    gains = np.array([g * model.sensor.probe_radius_m] * 2 + [g] * 3)
+    np.testing.assert_allclose(out["u_sensor"], gains * (-q + r), rtol=1e-12)
+
+
+def test_bearing_force_is_destabilising_and_reacts_on_stator(model, plant):
+    """A rotor displacement toward the stator raises the force pulling it further (Kp < 0 in Eq. 5)."""
+    lay = plant.layout
+    x = np.zeros(lay.n)
+    x[lay["rotor_q"]] = [0, 0, 0, 0, 1e-5]
+    out = _f(plant, x)
+    assert out["f_bearing"][4] == pytest.approx(-model.bearing.kp_axial_n_per_m * 1e-5, rel=1e-12)
+    assert out["f_bearing"][4] > 0
+
+
+def test_reduced_and_full_housing_agree_below_1khz(model, plant):
+    """Poles of the coupled open-loop plant below 1 kHz: reduced (modal + static correction) against 144 DOF."""
+    full = build_plant(model.with_options(housing="full"))
+    assert full.layout.sizes()["housing_q"] == 144
+    assert plant.layout.sizes()["housing_q"] < 144
+    for w in (0.0, 5000 * RPM):
+        pr = plant.linearize(w).poles()
+        pf = full.linearize(w).poles()
+        sel = np.abs(pf) < 2 * np.pi * 1000
+        assert sel.sum() >= 20
+        for p in pf[sel]:
+            err = np.min(np.abs(pr - p))
+            assert err <= 1e-3 * max(abs(p), 1.0), (w, p, err)
