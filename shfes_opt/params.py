@@ -160,6 +160,11 @@ class Section:
         self._record.append(Provenance(self._key(key), v, source.split(":", 1)[0].strip().lower(), source))
         return v
 
+    def bare_number(self, key: str, *, nonnegative: bool = False, hi: float | None = None) -> float:
+        """Read a plain number (no source): for settings such as a file's claims, not for physical values."""
+        return self._check_number(key, self._raw(key), integer=False, positive=False, nonnegative=nonnegative,
+                                  negative=False, lo=None, hi=hi)
+
     def numbers(self, key: str, *, length: int | None = None, integer: bool = False, positive: bool = False,
                 nonnegative: bool = False, lo: float | None = None, hi: float | None = None) -> tuple:
         """Read a list-of-numbers entry and record its provenance."""

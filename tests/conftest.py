@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
+from shfes_opt.closedloop import build_closed_loop
+from shfes_opt.control.controller import load_controller
 from shfes_opt.model import DEFAULT_MODEL, load_model
 from shfes_opt.plant import build_plant
 
@@ -21,3 +25,26 @@ def plant(model):
 @pytest.fixture(scope="session")
 def rigid_plant(model):
     return build_plant(model.with_options(housing="rigid"))
+
+
+TUNING = Path(__file__).resolve().parent.parent / "tuning"
+
+
+@pytest.fixture(scope="session")
+def siso():
+    return load_controller(TUNING / "baseline-siso.toml")
+
+
+@pytest.fixture(scope="session")
+def mimo():
+    return load_controller(TUNING / "baseline-mimo.toml")
+
+
+@pytest.fixture(scope="session")
+def cl_siso(plant, siso):
+    return build_closed_loop(plant, siso)
+
+
+@pytest.fixture(scope="session")
+def cl_mimo(plant, mimo):
+    return build_closed_loop(plant, mimo)

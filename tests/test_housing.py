@@ -104,7 +104,7 @@ def test_rayleigh_ratios_exact_at_60_and_100_hz(model):
     expected = np.maximum(a / (2 * w) + b * w / 2, model.params.damping_floor_zeta)
     assert zeta == pytest.approx(expected, rel=1e-9)
     low = f < 200.0
-    assert zeta[low] == pytest.approx(np.maximum(a / (2 * w[low]) + b * w[low] / 2, 0.005), rel=1e-9)
+    assert zeta[low] == pytest.approx(np.maximum(a / (2 * w[low]) + b * w[low] / 2, model.params.damping_floor_zeta), rel=1e-9)
     assert zeta.min() == pytest.approx(model.params.damping_floor_zeta, rel=1e-9)   # passive: C >= 0
     assert np.linalg.eigvalsh(model.C).min() > -1e-9 * np.abs(model.C).max()
 

@@ -1,4 +1,5 @@
-"""``shfes-analyze``: analysis of the plant (and, later, the closed loop) at one speed."""
+"""``shfes-analyze``: analysis of the open-loop plant, or of the closed loop with a controller, at one speed
+or over a sweep of speeds."""
 
 from __future__ import annotations
 
@@ -6,6 +7,9 @@ import argparse
 import json
 import math
 import sys
+from pathlib import Path
+
+import numpy as np
 
 from shfes_opt.model import AMPLIFIER_OPTIONS, DEFAULT_MODEL, EDDY_OPTIONS, HOUSING_OPTIONS, SENSOR_OPTIONS
 from shfes_opt.params import ModelError
@@ -13,8 +17,13 @@ from shfes_opt.params import ModelError
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="shfes-analyze", description=__doc__)
-    p.add_argument("--open-loop", action="store_true", help="analyse the open-loop plant")
+    what = p.add_mutually_exclusive_group(required=True)
+    what.add_argument("--open-loop", action="store_true", help="analyse the open-loop plant")
+    what.add_argument("--controller", metavar="FILE", help="analyse the closed loop with this controller (TOML)")
     p.add_argument("--speed", type=float, default=0.0, help="spin speed [rpm] (default 0)")
+    p.add_argument("--sweep", metavar="FROM:TO:STEP",
+                   help="closed-loop sweep over speeds [rpm], e.g. 0:5000:50 (needs --controller and --out)")
+    p.add_argument("--out", metavar="DIR", help="folder for the sweep's CSV, JSON and PNG files")
     p.add_argument("--model", default=str(DEFAULT_MODEL), help="plant description (TOML) [default: %(default)s]")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.add_argument("--housing", choices=HOUSING_OPTIONS, help="override the model's housing option")
@@ -24,28 +33,77 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+class UsageError(Exception):
+    """A bad command-line value: printed on one line, exit status 2."""
+
+
+def parse_sweep(text: str) -> np.ndarray:
+    """``FROM:TO:STEP`` [rpm] into the speeds, ends included."""
+    from shfes_opt.check import speed_grid
+    try:
+        a, b, step = (float(v) for v in text.split(":"))
+    except ValueError:
+        raise UsageError(f"--sweep = {text!r}: expected FROM:TO:STEP in rpm, e.g. 0:5000:50") from None
+    if not all(math.isfinite(v) for v in (a, b, step)) or a < 0 or b < a or step <= 0:
+        raise UsageError(f"--sweep = {text!r}: needs 0 <= FROM <= TO and STEP > 0 [rpm]")
+    return speed_grid(a, b, step)
+
+
+def load_inputs(model_path: str, controller_path: str | None, overrides: dict):
+    """Model (with option overrides) and controller; ModelError on a bad file."""
+    from shfes_opt.control.controller import load_controller
+    from shfes_opt.model import load_model
+    model = load_model(model_path)
+    if overrides:
+        model = model.with_options(**overrides)
+    controller = load_controller(controller_path) if controller_path else None
+    return model, controller
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run ``shfes-analyze``; returns the exit status (0 ok, 2 bad input)."""
     args = _parser().parse_args(argv)
-    if not args.open_loop:
-        print("shfes-analyze: nothing to analyse: give --open-loop", file=sys.stderr)
-        return 2
-    if not math.isfinite(args.speed) or args.speed < 0:
-        print(f"shfes-analyze: --speed = {args.speed!r}: must be a finite speed >= 0 [rpm]", file=sys.stderr)
-        return 2
-    from shfes_opt.model import load_model
-    from shfes_opt.openloop import open_loop_report
-    from shfes_opt.plant import build_plant
     try:
-        model = load_model(args.model)
-    except ModelError as exc:
+        if not math.isfinite(args.speed) or args.speed < 0:
+            raise UsageError(f"--speed = {args.speed!r}: must be a finite speed >= 0 [rpm]")
+        if args.sweep and not (args.controller and args.out):
+            raise UsageError("--sweep needs --controller FILE and --out DIR")
+        speeds = parse_sweep(args.sweep) if args.sweep else None
+        overrides = {k: getattr(args, k) for k in ("housing", "eddy", "amplifier", "sensor") if getattr(args, k)}
+        model, controller = load_inputs(args.model, args.controller, overrides)
+    except (ModelError, UsageError) as exc:
         print(f"shfes-analyze: {exc}", file=sys.stderr)
         return 2
-    overrides = {k: getattr(args, k) for k in ("housing", "eddy", "amplifier", "sensor") if getattr(args, k)}
-    if overrides:
-        model = model.with_options(**overrides)
-    report = open_loop_report(build_plant(model), args.speed)
-    print(json.dumps(report.to_json(), indent=1) if args.json else report.to_text())
+
+    from shfes_opt.plant import build_plant
+    plant = build_plant(model)
+    if args.open_loop:
+        from shfes_opt.openloop import open_loop_report
+        report = open_loop_report(plant, args.speed)
+        print(json.dumps(report.to_json(), indent=1) if args.json else report.to_text())
+        return 0
+
+    from shfes_opt.analysis.closed import analyze
+    from shfes_opt.closedloop import build_closed_loop
+    cl = build_closed_loop(plant, controller)
+    if speeds is not None:
+        from shfes_opt.sweep import run_sweep
+        summary = run_sweep(cl, speeds, Path(args.out))
+        print(json.dumps(summary, indent=1) if args.json else
+              f"swept {len(speeds)} speeds {speeds[0]:g}..{speeds[-1]:g} rpm: worst max Re "
+              f"{summary['worst_max_real_part']:.4g} 1/s at {summary['worst_max_real_speed_rpm']:g} rpm, "
+              f"min damping {summary['worst_min_damping_ratio']:.4g} at {summary['worst_min_damping_speed_rpm']:g} "
+              f"rpm; files in {args.out}")
+        return 0
+    result = analyze(cl, args.speed)
+    if args.json:
+        out = result.to_json()
+        out["controller"] = {"name": controller.name, "path": controller.path, "sha256": controller.sha256}
+        out["model"] = {"name": model.name, "path": model.path, "sha256": model.sha256}
+        print(json.dumps(out, indent=1))
+    else:
+        print(f"model {model.name} ({model.path}); controller {controller.name} ({controller.path})")
+        print(result.to_text())
     return 0
 
 

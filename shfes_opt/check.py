@@ -1,0 +1,138 @@
+"""The pole-margin check: a controller must meet every floor at every speed of a range, swept densely.
+
+Floors: (1) no pole with Re >= 0; (2) damping ratio of every pole below ``f_cap_hz`` at least
+``min_damping``; (3) ISO 14839-3 sensitivity peak of every axis within ``zone``; (4) each amplifier's steady
+voltage and current amplitude under runout and imbalance at most ``(1 - headroom)`` of its limit.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from shfes_opt.analysis.closed import F_CAP_HZ, harmonic_response
+from shfes_opt.analysis.freq import sensitivity_peaks
+from shfes_opt.analysis.iso14839 import zone as iso_zone
+from shfes_opt.analysis.iso14839 import zone_at_most, zone_limit
+from shfes_opt.closedloop import AXES, ClosedLoop
+from shfes_opt.model import RPM
+
+
+@dataclass(frozen=True)
+class Floors:
+    """What every speed must meet."""
+
+    min_damping: float = 0.005
+    zone: str = "C"
+    headroom: float = 0.2
+    f_cap_hz: float = F_CAP_HZ
+    checks: tuple[str, ...] = ("stability", "damping", "zone", "headroom")
+
+    def describe(self) -> str:
+        parts = {"stability": "max Re < 0", "damping": f"damping >= {self.min_damping:g} below {self.f_cap_hz:g} Hz",
+                 "zone": f"ISO 14839-3 zone <= {self.zone}", "headroom": f"amplifier headroom {self.headroom:g}"}
+        return "; ".join(parts[c] for c in self.checks)
+
+
+@dataclass(frozen=True)
+class Shortfall:
+    """One quantity at one speed that falls short of its floor."""
+
+    speed_rpm: float
+    quantity: str
+    value: float
+    limit: float
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    speeds_rpm: np.ndarray
+    floors: Floors
+    shortfalls: tuple[Shortfall, ...]
+    worst: dict
+
+    @property
+    def passed(self) -> bool:
+        return not self.shortfalls
+
+    def table(self, max_rows: int = 60) -> str:
+        """The shortfalls grouped by quantity: speed ranges, worst value and its speed."""
+        lines = [f"{'quantity':28s} {'speeds [rpm]':>22s} {'worst':>12s} {'at rpm':>8s} {'floor':>10s}"]
+        by_q: dict[str, list[Shortfall]] = {}
+        for s in self.shortfalls:
+            by_q.setdefault(s.quantity, []).append(s)
+        for q, rows in by_q.items():
+            speeds = np.array([r.speed_rpm for r in rows])
+            worst = max(rows, key=lambda r: abs(r.value - r.limit))
+            lines.append(f"{q:28s} {_ranges(speeds, self.speeds_rpm):>22s} {worst.value:12.5g} "
+                         f"{worst.speed_rpm:8.0f} {worst.limit:10.4g}")
+        lines.append(f"{len(self.shortfalls)} shortfalls at {len({s.speed_rpm for s in self.shortfalls})} of "
+                     f"{self.speeds_rpm.size} speeds")
+        return "\n".join(lines[:max_rows])
+
+
+def _ranges(speeds: np.ndarray, grid: np.ndarray) -> str:
+    """Compress a set of grid speeds into 'a-b, c' ranges."""
+    idx = np.searchsorted(grid, speeds)
+    parts, start = [], idx[0]
+    for a, b in zip(idx, np.append(idx[1:], -10)):
+        if b != a + 1:
+            parts.append(f"{grid[start]:.0f}" if start == a else f"{grid[start]:.0f}-{grid[a]:.0f}")
+            start = b
+    return ", ".join(parts)
+
+
+def speed_grid(from_rpm: float, to_rpm: float, step_rpm: float) -> np.ndarray:
+    """Speeds from ``from_rpm`` to ``to_rpm`` inclusive, at most ``step_rpm`` apart [rpm]."""
+    n = int(np.ceil((to_rpm - from_rpm) / step_rpm - 1e-9)) + 1
+    return np.linspace(from_rpm, to_rpm, max(n, 2)) if to_rpm > from_rpm else np.array([float(from_rpm)])
+
+
+def check(cl: ClosedLoop, speeds_rpm: np.ndarray, floors: Floors, theta: np.ndarray | None = None,
+          n_freq: int = 400) -> CheckResult:
+    """Check every floor at every speed of ``speeds_rpm`` [rpm]."""
+    ch = cl.plant.model.amplifier.channels()
+    v_lim = np.array([c.voltage_limit_v for c in ch]) * (1 - floors.headroom)
+    i_lim = np.array([c.current_limit_a for c in ch]) * (1 - floors.headroom)
+    s_lim = zone_limit(floors.zone)
+    short: list[Shortfall] = []
+    worst = {"max_real_part": -np.inf, "min_damping_ratio": np.inf, "sensitivity_peak": 0.0,
+             "voltage_fraction": 0.0, "current_fraction": 0.0}
+    for rpm in speeds_rpm:
+        lin = cl.linearize(rpm * RPM, theta)
+        lam = np.linalg.eigvals(lin.A)
+        max_re = float(lam.real.max())
+        sel = np.abs(lam) <= 2 * np.pi * floors.f_cap_hz
+        zeta = float((-lam.real / np.maximum(np.abs(lam), 1e-300))[sel].min())
+        worst["max_real_part"] = max(worst["max_real_part"], max_re)
+        worst["min_damping_ratio"] = min(worst["min_damping_ratio"], zeta)
+        on = floors.checks
+        if max_re >= 0 and ("stability" in on or "zone" in on):
+            short.append(Shortfall(rpm, "stability: max Re [1/s]", max_re, 0.0))
+        if "damping" in on and zeta < floors.min_damping:
+            short.append(Shortfall(rpm, "min damping ratio", zeta, floors.min_damping))
+        if max_re < 0:
+            d = lin.input_slice("d_in")
+            with warnings.catch_warnings():
+                # near the stability boundary the eigenvectors are ill-conditioned and the Schur route is used;
+                # its check against a dense solve can differ by ~1e-5 (relative): ample for a zone decision
+                warnings.simplefilter("ignore", RuntimeWarning)
+                peaks = sensitivity_peaks(lin.A, lin.B[:, d], lin.C["e"], lin.D["e"][:, d],
+                                          w_min=2 * np.pi * 0.1, w_max=2 * np.pi * 5000.0, n=n_freq)
+            for p in peaks:
+                worst["sensitivity_peak"] = max(worst["sensitivity_peak"], p.peak_abs)
+                if "zone" in on and not zone_at_most(p.peak_abs, floors.zone):
+                    short.append(Shortfall(rpm, f"sensitivity {AXES[p.channel]} (zone {iso_zone(p.peak_abs)})",
+                                           p.peak_abs, s_lim))
+            h = harmonic_response(cl, lin)
+            for k, a in enumerate(AXES):
+                fv, fi = h.amplitude["v_amp"][k] / v_lim[k], h.amplitude["i_coil"][k] / i_lim[k]
+                worst["voltage_fraction"] = max(worst["voltage_fraction"], fv * (1 - floors.headroom))
+                worst["current_fraction"] = max(worst["current_fraction"], fi * (1 - floors.headroom))
+                if "headroom" in on and fv > 1:
+                    short.append(Shortfall(rpm, f"amplifier voltage {a} [V]", h.amplitude["v_amp"][k], v_lim[k]))
+                if "headroom" in on and fi > 1:
+                    short.append(Shortfall(rpm, f"amplifier current {a} [A]", h.amplitude["i_coil"][k], i_lim[k]))
+    return CheckResult(np.asarray(speeds_rpm, float), floors, tuple(short), worst)

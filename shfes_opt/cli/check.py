@@ -1,0 +1,84 @@
+"""``shfes-check``: refuse a controller that falls short of the pole-margin floors anywhere in a speed range.
+
+Exit status: 0 when every speed meets every floor, 1 with a table of the speeds and quantities that fall short,
+2 on a bad file or argument. With ``--claimed`` the range and floors come from the controller file's
+``[claims]`` table (what the file says it passes); CI runs that on every committed controller that has one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+from shfes_opt.model import DEFAULT_MODEL
+from shfes_opt.params import ModelError
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="shfes-check", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("files", nargs="+", metavar="FILE", help="controller file(s) (TOML)")
+    p.add_argument("--model", default=str(DEFAULT_MODEL), help="plant description [default: %(default)s]")
+    p.add_argument("--from", dest="from_rpm", type=float, help="lowest speed [rpm] (default 2500)")
+    p.add_argument("--to", dest="to_rpm", type=float, help="highest speed [rpm] (default 5000)")
+    p.add_argument("--step", type=float, default=10.0, help="sweep step [rpm], at most 10 (default 10)")
+    p.add_argument("--min-damping", type=float, help="damping-ratio floor for poles below 1 kHz (default 0.005)")
+    p.add_argument("--zone", choices=("A", "B", "C", "D"), help="ISO 14839-3 zone every axis must be in (default C)")
+    p.add_argument("--headroom", type=float,
+                   help="fraction of each amplifier limit kept free under runout and imbalance (default 0.2)")
+    p.add_argument("--claimed", action="store_true", help="take range and floors from each file's [claims]")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    from shfes_opt.check import Floors, check, speed_grid
+    from shfes_opt.closedloop import build_closed_loop
+    from shfes_opt.control.controller import load_controller
+    from shfes_opt.model import load_model
+    from shfes_opt.plant import build_plant
+    try:
+        if not (math.isfinite(args.step) and 0 < args.step <= 10.0):
+            raise ValueError(f"--step = {args.step!r}: must be in (0, 10] rpm (the check sweeps densely)")
+        model = load_model(args.model)
+        controllers = [load_controller(f) for f in args.files]
+        jobs = []
+        for c in controllers:
+            claims = c.claims if args.claimed else {}
+            if args.claimed and not claims:
+                raise ValueError(f"{c.path}: --claimed but the file has no [claims] table")
+            get = lambda key, default: (getattr(args, key) if getattr(args, key) is not None  # noqa: E731
+                                        else claims.get(key, default))
+            lo, hi = get("from_rpm", 2500.0), get("to_rpm", 5000.0)
+            floors = Floors(min_damping=get("min_damping", 0.005), zone=get("zone", "C"),
+                            headroom=get("headroom", 0.2),
+                            checks=claims.get("floors", ("stability", "damping", "zone", "headroom")))
+            if not (0 <= lo <= hi) or not (0 <= floors.headroom < 1) or not (0 <= floors.min_damping < 1):
+                raise ValueError(f"{c.path}: range {lo:g}..{hi:g} rpm, min damping {floors.min_damping:g} or "
+                                 f"headroom {floors.headroom:g} out of bounds")
+            jobs.append((c, speed_grid(lo, hi, args.step), floors))
+    except (ModelError, ValueError) as exc:
+        print(f"shfes-check: {exc}", file=sys.stderr)
+        return 2
+    plant = build_plant(model)
+    status = 0
+    for c, speeds, floors in jobs:
+        result = check(build_closed_loop(plant, c), speeds, floors)
+        head = (f"{c.path}: {speeds.size} speeds {speeds[0]:g}..{speeds[-1]:g} rpm; floors: {floors.describe()}"
+                f"{' (claimed)' if args.claimed else ''}; worst: max Re "
+                f"{result.worst['max_real_part']:.4g} 1/s, damping {result.worst['min_damping_ratio']:.4g}, "
+                f"sensitivity {result.worst['sensitivity_peak']:.3f}, voltage {result.worst['voltage_fraction']:.2f}"
+                f" and current {result.worst['current_fraction']:.2f} of the limits")
+        print(head)
+        if result.passed:
+            print("PASS")
+        else:
+            print(result.table())
+            print("FAIL")
+            status = 1
+    return status
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,126 @@
+"""The closed loop: plant plus controller as one CasADi function of the states, the spin speed and the
+controller's tuning vector, and its linearisation at any speed.
+
+Signals (per axis, order [theta_x, theta_y, x, y, z]):
+
+    u      = sensor output [V] (plant)
+    e      = u + d_in - u_T, the controller's input [V]; ``d_in`` is the ISO 14839-3 injection point
+    v      = clip(controller(T_u2v e), +-DAC) [V], the amplifier commands
+
+The sensitivity seen at axis k is the transfer d_in_k -> e_k with every loop closed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from shfes_opt.components.amplifier import clip
+from shfes_opt.control.controller import Controller, sensor_scaling
+from shfes_opt.plant import Plant
+
+CL_INPUTS = ("x", "omega", "theta", "runout", "f_imbalance", "d_in", "u_target")
+CL_OUTPUTS = ("xdot", "e", "v_cmd", "v_amp", "i_coil", "q_rotor", "q_bearing")
+
+
+#: Inputs of the linear closed loop, in column order of ``B`` and ``D``: 5 each.
+LIN_INPUTS = ("d_in", "runout", "f_imbalance")
+#: Outputs of the linear closed loop: 5 each.
+LIN_OUTPUTS = ("e", "v_cmd", "v_amp", "i_coil", "q_rotor", "q_bearing")
+AXES = ("theta_x", "theta_y", "x", "y", "z")
+
+
+@dataclass(frozen=True)
+class LinearClosedLoop:
+    """Linear closed loop at one speed: ``x' = A x + B w``, ``y_name = C[name] x + D[name] w`` with
+    ``w = [d_in, runout, f_imbalance]`` (15) and the outputs of :data:`LIN_OUTPUTS` (5 each)."""
+
+    omega_rad_per_s: float
+    A: np.ndarray
+    B: np.ndarray
+    C: dict
+    D: dict
+
+    def input_slice(self, name: str) -> slice:
+        k = LIN_INPUTS.index(name)
+        return slice(5 * k, 5 * k + 5)
+
+    def poles(self) -> np.ndarray:
+        lam = np.linalg.eigvals(self.A)
+        return lam[np.lexsort((lam.imag, lam.real))]
+
+
+@dataclass(frozen=True)
+class ClosedLoop:
+    """Plant and controller structure closed into one function; the tuning vector stays symbolic."""
+
+    plant: Plant
+    controller: Controller
+    function: ca.Function
+    linear_function: ca.Function
+    n_plant: int
+    n_controller: int
+    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def n(self) -> int:
+        return self.n_plant + self.n_controller
+
+    def linearize(self, omega_rad_per_s: float, theta: np.ndarray | None = None) -> LinearClosedLoop:
+        """Exact linearisation at ``omega_rad_per_s`` [rad/s] for tuning vector ``theta`` (default: own)."""
+        th = self.controller.pack() if theta is None else np.asarray(theta, dtype=float)
+        mats = [np.array(m, dtype=float) for m in self.linear_function(omega_rad_per_s, th)]
+        a, b = mats[0], mats[1]
+        c = dict(zip(LIN_OUTPUTS, mats[2::2]))
+        d = dict(zip(LIN_OUTPUTS, mats[3::2]))
+        return LinearClosedLoop(float(omega_rad_per_s), a, b, c, d)
+
+    def state_space(self, omega_rad_per_s: float, theta: np.ndarray | None = None):
+        """python-control ``StateSpace`` from [d_in (5), runout (5), f_imbalance (5)] to [e (5), v_cmd (5),
+        v_amp (5), i_coil (5), q_rotor (5), q_bearing (5)] at one speed."""
+        import control
+        lin = self.linearize(omega_rad_per_s, theta)
+        c = np.vstack([lin.C[k] for k in LIN_OUTPUTS])
+        d = np.vstack([lin.D[k] for k in LIN_OUTPUTS])
+        names_in = [f"{s}[{a}]" for s in LIN_INPUTS for a in AXES]
+        names_out = [f"{s}[{a}]" for s in LIN_OUTPUTS for a in AXES]
+        return control.ss(lin.A, lin.B, c, d, inputs=names_in, outputs=names_out)
+
+
+def build_closed_loop(plant: Plant, controller: Controller) -> ClosedLoop:
+    """Close the loop of ``plant`` with the structure of ``controller`` (its tuning vector symbolic)."""
+    n_p, n_c = plant.layout.n, controller.n_states
+    theta = ca.SX.sym("theta", len(controller.parameter_names()))
+    ctrl = controller.unpack(theta)
+    x = ca.SX.sym("x", n_p + n_c)
+    omega = ca.SX.sym("omega")
+    runout, f_imb = ca.SX.sym("runout", 5), ca.SX.sym("f_imbalance", 5)
+    d_in, u_target = ca.SX.sym("d_in", 5), ca.SX.sym("u_target", 5)
+
+    xp, xc = x[:n_p], x[n_p:]
+    # The sensor output does not depend on the command: evaluate the plant once for u, once for the rest.
+    u = plant.function(x=xp, v_cmd=ca.SX.zeros(5), runout=runout, f_imbalance=f_imb, omega=omega)["u_sensor"]
+    e = u + d_in - u_target
+    scale = sensor_scaling(plant.model.sensor.gains())
+    xc_dot, v_raw = ctrl.ode(xc, scale * e, omega)
+    v_cmd = clip(v_raw, np.full(5, controller.digital.dac_limit_v))
+    res = plant.function(x=xp, v_cmd=v_cmd, runout=runout, f_imbalance=f_imb, omega=omega)
+    xdot = ca.vertcat(res["xdot"], xc_dot)
+    outs = [xdot, e, v_cmd, res["v_amp"], res["i_coil"], res["q_rotor"], res["q_bearing"]]
+    function = ca.Function("closed_loop", [x, omega, theta, runout, f_imb, d_in, u_target], outs,
+                           list(CL_INPUTS), list(CL_OUTPUTS))
+
+    w = ca.vertcat(d_in, runout, f_imb)
+    signals = ca.vertcat(x, w, u_target)
+    zero = ca.DM.zeros(signals.numel())
+    jac = lambda out, wrt: ca.substitute(ca.jacobian(out, wrt), signals, zero)  # noqa: E731
+    lin_out = [jac(xdot, x), jac(xdot, w)]
+    for name in LIN_OUTPUTS:
+        y = outs[CL_OUTPUTS.index(name)]
+        lin_out += [jac(y, x), jac(y, w)]
+    lin_names = ["A", "B"] + [f"{m}_{name}" for name in LIN_OUTPUTS for m in ("C", "D")]
+    linear_function = ca.Function("closed_loop_linear", [omega, theta], lin_out, ["omega", "theta"], lin_names)
+    return ClosedLoop(plant=plant, controller=controller, function=function, linear_function=linear_function,
+                      n_plant=n_p, n_controller=n_c)

@@ -1,0 +1,1 @@
+"""Controller blocks, controller files and the parameter vector (Eqs. 21-26)."""

@@ -1,0 +1,261 @@
+"""Controller blocks of Eqs. (21)-(26): lead, lag, notch and low-pass stages, the PD law with tilt cross terms, and the
+digital implementation (sampling, zero-order hold, computation delay, DAC limit).
+
+Each block is a small frozen dataclass whose numeric fields are tuning variables. Its ``ode`` method returns
+CasADi expressions, so the fields may be numbers or CasADi symbols (an NLP differentiates through them);
+``transfer`` evaluates the block's transfer function with numpy for tests and plots. SISO stages use
+``x' = a(x, e)``, ``y = c(x, e)`` realisations with states scaled to the input's size.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+TWO_PI = 2.0 * np.pi
+
+
+def _sqrt(v: Any) -> Any:
+    return ca.sqrt(v) if isinstance(v, (ca.SX, ca.MX)) else np.sqrt(v)
+
+
+def _sin(v: Any) -> Any:
+    return ca.sin(v) if isinstance(v, (ca.SX, ca.MX)) else np.sin(v)
+
+
+@dataclass(frozen=True)
+class Lead:
+    """Lead stage (alpha T s + 1) / (T s + 1), Eq. (24).
+
+    alpha = (1 + sin phi) / (1 - sin phi), T = 1 / (omega_c sqrt(alpha)); the phase peaks at ``phi`` at
+    ``omega_c``.
+
+    Parameters
+    ----------
+    max_phase_deg
+        Maximum phase phi [deg], in (0, 90).
+    center_hz
+        Centre frequency omega_c / (2 pi) [Hz].
+    """
+
+    max_phase_deg: Any
+    center_hz: Any
+    n_states = 1
+
+    def alpha_t(self) -> tuple[Any, Any]:
+        s = _sin(self.max_phase_deg * np.pi / 180.0)
+        alpha = (1 + s) / (1 - s)
+        return alpha, 1.0 / (TWO_PI * self.center_hz * _sqrt(alpha))
+
+    def ode(self, x: Any, e: Any, omega: Any) -> tuple[Any, Any]:
+        alpha, t = self.alpha_t()
+        return (e - x) / t, alpha * e + (1 - alpha) * x
+
+    def transfer(self, s: np.ndarray, omega: float = 0.0) -> np.ndarray:
+        alpha, t = self.alpha_t()
+        return (alpha * t * s + 1) / (t * s + 1)
+
+
+@dataclass(frozen=True)
+class Lag:
+    """Lag stage (s + z) / (s + p), Eq. (26); DC gain z/p.
+
+    Parameters
+    ----------
+    zero_hz, pole_hz
+        z / (2 pi) and p / (2 pi) [Hz].
+    """
+
+    zero_hz: Any
+    pole_hz: Any
+    n_states = 1
+
+    def ode(self, x: Any, e: Any, omega: Any) -> tuple[Any, Any]:
+        z, p = TWO_PI * self.zero_hz, TWO_PI * self.pole_hz
+        # (s + z)/(s + p) = 1 + (z - p)/(s + p); state x = p/(s + p) e has the input's scale
+        return p * (e - x), e + (z - p) / p * x
+
+    def transfer(self, s: np.ndarray, omega: float = 0.0) -> np.ndarray:
+        z, p = TWO_PI * self.zero_hz, TWO_PI * self.pole_hz
+        return (s + z) / (s + p)
+
+
+@dataclass(frozen=True)
+class Notch:
+    """Notch stage (s^2 + w^2) / (s^2 + 2 zeta beta w s + (beta w)^2), Eq. (25).
+
+    The notch frequency is ``w = 2 pi frequency_hz`` when ``harmonic == 0``; otherwise it tracks the spin,
+    ``w = max(harmonic |omega|, 2 pi frequency_hz)``, i.e. it is parked at ``min_frequency_hz``
+    below the speed at which its harmonic reaches that frequency (a notch cannot sit at 0 Hz).
+
+    Parameters
+    ----------
+    zeta
+        Damping of the poles (sets width and depth) [-].
+    beta
+        Pole offset: the poles sit at beta w [-].
+    frequency_hz
+        Fixed notch frequency [Hz] (used when ``harmonic == 0``); for a tracking notch, the lowest
+        frequency it is parked at [Hz].
+    harmonic
+        0 for a fixed notch, else the runout harmonic n it tracks (structural, not a tuning variable).
+    """
+
+    zeta: Any
+    beta: Any
+    frequency_hz: Any
+    harmonic: int = 0
+    n_states = 2
+
+    def omega_n(self, omega: Any) -> Any:
+        base = TWO_PI * self.frequency_hz
+        if self.harmonic == 0:
+            return base
+        if isinstance(omega, (ca.SX, ca.MX)) or isinstance(base, (ca.SX, ca.MX)):
+            return ca.fmax(self.harmonic * ca.fabs(omega), base)
+        return np.maximum(self.harmonic * np.abs(omega), base)
+
+    def ode(self, x: Any, e: Any, omega: Any) -> tuple[Any, Any]:
+        w = self.omega_n(omega)
+        wp = self.beta * w
+        # x1 = e wp^2/(s^2 + 2 zeta wp s + wp^2) (input-scaled), x2 = x1'/wp
+        x1, x2 = x[0], x[1]
+        dx1 = wp * x2
+        dx2 = wp * (e - x1) - 2 * self.zeta * wp * x2
+        # N = 1 + ((w^2 - wp^2) - 2 zeta wp s) / (s^2 + 2 zeta wp s + wp^2)
+        y = e + (w**2 - wp**2) / wp**2 * x1 - 2 * self.zeta * x2
+        return ca.vertcat(dx1, dx2), y
+
+    def transfer(self, s: np.ndarray, omega: float = 0.0) -> np.ndarray:
+        w = self.omega_n(omega)
+        wp = self.beta * w
+        return (s**2 + w**2) / (s**2 + 2 * self.zeta * wp * s + wp**2)
+
+
+@dataclass(frozen=True)
+class Lowpass:
+    """Second-order low-pass stage w^2 / (s^2 + 2 zeta w s + w^2): the low-pass filters N_f of Eq. (21)
+    (the paper's nomenclature: "matrix of the low pass filters"), which roll the loop off below the
+    housing's modes.
+
+    Parameters
+    ----------
+    frequency_hz
+        w / (2 pi) [Hz].
+    zeta
+        Damping ratio [-] (0.707: Butterworth).
+    """
+
+    frequency_hz: Any
+    zeta: Any
+    n_states = 2
+
+    def ode(self, x: Any, e: Any, omega: Any) -> tuple[Any, Any]:
+        w = TWO_PI * self.frequency_hz
+        x1, x2 = x[0], x[1]                       # x1 = output, x2 = x1'/w
+        return ca.vertcat(w * x2, w * (e - x1) - 2 * self.zeta * w * x2), x1
+
+    def transfer(self, s: np.ndarray, omega: float = 0.0) -> np.ndarray:
+        w = TWO_PI * self.frequency_hz
+        return w**2 / (s**2 + 2 * self.zeta * w * s + w**2)
+
+
+@dataclass(frozen=True)
+class DerivativeFilter:
+    """The derivative filter of Eq. (21), written tau s / (s + tau) so that D is the low-frequency derivative
+    gain (the paper's D s/(s + tau) equals this with its D = our D tau).
+
+    Parameters
+    ----------
+    cutoff_hz
+        tau / (2 pi) [Hz].
+    """
+
+    cutoff_hz: Any
+    n_states = 1
+
+    def ode(self, x: Any, e: Any, omega: Any) -> tuple[Any, Any]:
+        tau = TWO_PI * self.cutoff_hz
+        return tau * (e - x), tau * (e - x)
+
+    def transfer(self, s: np.ndarray, omega: float = 0.0) -> np.ndarray:
+        tau = TWO_PI * self.cutoff_hz
+        return tau * s / (s + tau)
+
+
+@dataclass(frozen=True)
+class Digital:
+    """Digital implementation: sampling with a zero-order hold, computation delay, DAC range.
+
+    For linear analysis the sample-and-hold and the computation delay are one dead time
+    ``T = computation_delay_s + 1 / (2 sample_rate_hz)`` (the ZOH's mean delay of half a sample), represented by
+    a second-order Pade approximant per channel; for T = 150 us its phase error is 7e-6 deg at the 165 Hz
+    nutation, 0.002 deg at 500 Hz and 0.06 deg at 1 kHz. The DAC limit clips the controller output.
+
+    Parameters
+    ----------
+    sample_rate_hz
+        Controller sample rate [Hz].
+    computation_delay_s
+        Delay from sampling to output [s].
+    dac_limit_v
+        Output range +-dac_limit_v [V].
+    """
+
+    sample_rate_hz: float
+    computation_delay_s: float
+    dac_limit_v: float
+    n_states = 2
+
+    @property
+    def dead_time_s(self) -> float:
+        return self.computation_delay_s + 0.5 / self.sample_rate_hz
+
+    def ode(self, x: Any, e: Any, omega: Any) -> tuple[Any, Any]:
+        t = self.dead_time_s
+        # (1 - sT/2 + (sT)^2/12)/(1 + sT/2 + (sT)^2/12) = 1 - (12/T) s / (s^2 + 6 s/T + 12/T^2)
+        wn = np.sqrt(12.0) / t                       # x1 = e wn^2/den (input-scaled), x2 = x1'/wn
+        x1, x2 = x[0], x[1]
+        dx1 = wn * x2
+        dx2 = wn * (e - x1) - (6.0 / t) * x2
+        y = e - (12.0 / t) / wn * x2
+        return ca.vertcat(dx1, dx2), y
+
+    def transfer(self, s: np.ndarray, omega: float = 0.0) -> np.ndarray:
+        t = self.dead_time_s
+        return (1 - s * t / 2 + (s * t) ** 2 / 12) / (1 + s * t / 2 + (s * t) ** 2 / 12)
+
+
+@dataclass(frozen=True)
+class PDGains:
+    """Proportional and derivative gains of one axis group [V/m or V/rad; V s/m or V s/rad]."""
+
+    p: Any
+    d: Any
+
+
+@dataclass(frozen=True)
+class CrossGains:
+    """Tilt cross-coupling terms P_thc [V/rad] and D_thc [V s/rad] of Eqs. (22)-(23)."""
+
+    p: Any
+    d: Any
+
+
+def pd_matrices(tilt: PDGains, radial: PDGains, axial: PDGains, cross: CrossGains) -> tuple[Any, Any]:
+    """P and D of Eqs. (22)-(23) over [theta_x, theta_y, x, y, z]:
+
+    P tilt block [[P, P_c], [-P_c, P]], D tilt block [[D, -D_c], [D_c, D]].
+    """
+    sym = any(isinstance(v, (ca.SX, ca.MX)) for g in (tilt, radial, axial, cross) for v in (g.p, g.d))
+    z = ca.SX.zeros(5, 5) if sym else np.zeros((5, 5))
+    p, d = (ca.SX(z) if sym else z.copy()), (ca.SX(z) if sym else z.copy())
+    for k, g in ((0, tilt), (1, tilt), (2, radial), (3, radial), (4, axial)):
+        p[k, k] = g.p
+        d[k, k] = g.d
+    p[0, 1], p[1, 0] = cross.p, -cross.p
+    d[0, 1], d[1, 0] = -cross.d, cross.d
+    return p, d

@@ -1,0 +1,284 @@
+"""The 5-axis controller of Eq. (21), its file format (``tuning/*.toml``) and its parameter vector.
+
+    v = (P + D tau s/(s + tau)) [L_l L_g N_f] T_u2v (u - u^T)                                     (Eq. 21)
+
+Per axis the sensor signal is scaled to metres or radians by ``T_u2v = diag(1/G_sn)`` (so the gains are in
+V/m and V/rad), filtered by that axis group's stages (lead, lag, notch: Eqs. 24-26, in file order), then the
+PD law with the tilt cross terms (Eqs. 22-23) mixes the axes, and the digital dead time and DAC limit
+follow. x and y (theta_x and theta_y) share one group's parameters: the bearing is axisymmetric.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from shfes_opt.components.bearing import AXIS_GROUPS
+from shfes_opt.control.blocks import (CrossGains, DerivativeFilter, Digital, Lag, Lead, Lowpass, Notch, PDGains,
+                                      pd_matrices)
+from shfes_opt.params import ModelError, Provenance, Section, read_toml
+
+GROUPS = ("tilt", "radial", "axial")
+STAGE_TYPES = {"lead": Lead, "lag": Lag, "notch": Notch, "lowpass": Lowpass}
+#: Stage fields that are structure, not tuning variables.
+STRUCTURAL_FIELDS = {"harmonic"}
+
+
+@dataclass(frozen=True)
+class Controller:
+    """A complete controller: gains, stages per axis group, derivative filter and digital implementation."""
+
+    name: str
+    description: str
+    gains: dict[str, PDGains]
+    cross: CrossGains
+    derivative: DerivativeFilter
+    stages: dict[str, tuple]
+    digital: Digital
+    path: str = ""
+    sha256: str = ""
+    provenance: tuple[Provenance, ...] = ()
+    claims: dict = dataclasses.field(default_factory=dict)
+
+    # ---- parameter vector -------------------------------------------------------------------------------
+    def parameter_names(self) -> list[str]:
+        """Names of the tuning variables in :meth:`pack` order."""
+        names = []
+        for g in GROUPS:
+            names += [f"{g}.p", f"{g}.d"]
+        names += ["cross.p", "cross.d", "derivative.cutoff_hz"]
+        for g in GROUPS:
+            for k, st in enumerate(self.stages[g]):
+                kind = type(st).__name__.lower()
+                names += [f"{g}.stage{k}.{kind}.{f.name}" for f in dataclasses.fields(st)
+                          if f.name not in STRUCTURAL_FIELDS]
+        return names
+
+    def _values(self) -> list[Any]:
+        vals = []
+        for g in GROUPS:
+            vals += [self.gains[g].p, self.gains[g].d]
+        vals += [self.cross.p, self.cross.d, self.derivative.cutoff_hz]
+        for g in GROUPS:
+            for st in self.stages[g]:
+                vals += [getattr(st, f.name) for f in dataclasses.fields(st) if f.name not in STRUCTURAL_FIELDS]
+        return vals
+
+    def pack(self) -> np.ndarray:
+        """The tuning variables as a float vector (see :meth:`parameter_names`)."""
+        return np.array([float(v) for v in self._values()])
+
+    def unpack(self, theta: Any) -> "Controller":
+        """A copy whose tuning variables are the entries of ``theta`` (numbers or CasADi symbols)."""
+        it = iter(range(len(self.parameter_names())))
+        take = lambda: theta[next(it)]  # noqa: E731
+        gains = {g: PDGains(p=take(), d=take()) for g in GROUPS}
+        cross = CrossGains(p=take(), d=take())
+        derivative = DerivativeFilter(cutoff_hz=take())
+        stages = {}
+        for g in GROUPS:
+            new = []
+            for st in self.stages[g]:
+                kw = {f.name: (getattr(st, f.name) if f.name in STRUCTURAL_FIELDS else take())
+                      for f in dataclasses.fields(st)}
+                new.append(type(st)(**kw))
+            stages[g] = tuple(new)
+        return dataclasses.replace(self, gains=gains, cross=cross, derivative=derivative, stages=stages)
+
+    # ---- dynamics ---------------------------------------------------------------------------------------
+    def channel_states(self, group: str) -> int:
+        return sum(st.n_states for st in self.stages[group]) + self.derivative.n_states + self.digital.n_states
+
+    @property
+    def n_states(self) -> int:
+        return sum(self.channel_states(g) for g in AXIS_GROUPS)
+
+    def ode(self, xc: Any, e: Any, omega: Any) -> tuple[Any, Any]:
+        """Controller state derivative and output (before the DAC limit).
+
+        Parameters
+        ----------
+        xc
+            Controller states (``n_states``), per axis: stage states in order, derivative filter, dead time.
+        e
+            Controller input T_u2v (u - u^T) per axis [rad, m].
+        omega
+            Spin speed [rad/s] (tracking notches).
+
+        Returns
+        -------
+        (xc', v) with v the five output voltages [V].
+        """
+        axis_dx, filtered, deriv, dead_start, k = [], [], [], [], 0
+        for axis, g in enumerate(AXIS_GROUPS):
+            sig, dxs = e[axis], []
+            for st in self.stages[g]:
+                d, sig = st.ode(xc[k:k + st.n_states] if st.n_states > 1 else xc[k], sig, omega)
+                dxs.append(d)
+                k += st.n_states
+            d, dsig = self.derivative.ode(xc[k], sig, omega)
+            dxs.append(d)
+            k += self.derivative.n_states
+            axis_dx.append(dxs)
+            filtered.append(sig)
+            deriv.append(dsig)
+            dead_start.append(k)
+            k += self.digital.n_states
+        p, dmat = pd_matrices(self.gains["tilt"], self.gains["radial"], self.gains["axial"], self.cross)
+        v_pre = ca.mtimes(ca.SX(p), ca.vertcat(*filtered)) + ca.mtimes(ca.SX(dmat), ca.vertcat(*deriv))
+        dx_all, out = [], []
+        for axis in range(5):
+            j = dead_start[axis]
+            d, y = self.digital.ode(xc[j:j + self.digital.n_states], v_pre[axis], omega)
+            dx_all += axis_dx[axis] + [d]
+            out.append(y)
+        return ca.vertcat(*dx_all), ca.vertcat(*out)
+
+    def save_toml(self) -> str:
+        """The controller as a ``tuning/*.toml`` text (values with their sources)."""
+        src = {p.key: p.source for p in self.provenance}
+
+        def entry(key: str, value: float, default: str) -> str:
+            s = src.get(key, default).replace('"', "'")
+            return f'{key.rsplit(".", 1)[-1]} = {{ value = {float(value)!r}, source = "{s}" }}'
+
+        lines = ["[controller]", f'name = "{self.name}"', f'description = "{self.description}"', "",
+                 "[digital]"]
+        for f in dataclasses.fields(self.digital):
+            lines.append(entry(f"digital.{f.name}", getattr(self.digital, f.name), "assumed: unchanged"))
+        lines += ["", "[derivative]", entry("derivative.cutoff_hz", self.derivative.cutoff_hz, "tuned: shfes-opt")]
+        for g in GROUPS:
+            lines += ["", f"[gains.{g}]", entry(f"gains.{g}.p", self.gains[g].p, "tuned: shfes-opt"),
+                      entry(f"gains.{g}.d", self.gains[g].d, "tuned: shfes-opt")]
+        lines += ["", "[gains.cross]", entry("gains.cross.p", self.cross.p, "tuned: shfes-opt"),
+                  entry("gains.cross.d", self.cross.d, "tuned: shfes-opt")]
+        for g in GROUPS:
+            for k, st in enumerate(self.stages[g]):
+                lines += ["", f"[[stages.{g}]]", f'type = "{type(st).__name__.lower()}"']
+                for f in dataclasses.fields(st):
+                    if f.name in STRUCTURAL_FIELDS:
+                        lines.append(f"{f.name} = {getattr(st, f.name)}")
+                    else:
+                        lines.append(entry(f"stages.{g}[{k}].{f.name}", getattr(st, f.name), "tuned: shfes-opt"))
+        return "\n".join(lines) + "\n"
+
+
+_STAGE_LIMITS = {
+    "max_phase_deg": dict(positive=True, hi=80.0),
+    "center_hz": dict(positive=True),
+    "zero_hz": dict(positive=True),
+    "pole_hz": dict(positive=True),
+    "zeta": dict(positive=True, hi=10.0),
+    "beta": dict(positive=True, hi=10.0),
+    "frequency_hz": dict(positive=True),
+}
+
+
+def load_controller(path: str | Path) -> Controller:
+    """Read and validate a controller file (``tuning/*.toml``).
+
+    Raises
+    ------
+    ModelError
+        One line naming the file, the key and the value.
+    """
+    data, digest = read_toml(path)
+    record: list[Provenance] = []
+    top = Section(data, "", str(path), record)
+    meta = top.section("controller")
+    name, description = meta.string("name"), meta.string("description")
+    meta.done()
+
+    dg = top.section("digital")
+    digital = Digital(sample_rate_hz=dg.number("sample_rate_hz", positive=True),
+                      computation_delay_s=dg.number("computation_delay_s", nonnegative=True, hi=0.01),
+                      dac_limit_v=dg.number("dac_limit_v", positive=True))
+    dg.done()
+    der = top.section("derivative")
+    derivative = DerivativeFilter(cutoff_hz=der.number("cutoff_hz", positive=True))
+    der.done()
+
+    gs = top.section("gains")
+    gains = {}
+    for g in GROUPS:
+        s = gs.section(g)
+        gains[g] = PDGains(p=s.number("p", positive=True), d=s.number("d", nonnegative=True))
+        s.done()
+    c = gs.section("cross")
+    cross = CrossGains(p=c.number("p"), d=c.number("d"))
+    c.done()
+    gs.done()
+
+    claims: dict[str, Any] = {}
+    if top.has("claims"):
+        claims = _read_claims(top.section("claims"))
+
+    stages: dict[str, tuple] = {g: () for g in GROUPS}
+    if top.has("stages"):
+        st_sec = top.section("stages")
+        for g in GROUPS:
+            if not st_sec.has(g):
+                continue
+            raw = st_sec._raw(g)
+            if not isinstance(raw, list):
+                raise st_sec.error(g, raw, "expected an array of tables [[stages.GROUP]]")
+            items = []
+            for k, item in enumerate(raw):
+                s = Section(item, f"stages.{g}[{k}]", str(path), record)
+                kind = s.string("type", tuple(STAGE_TYPES))
+                cls = STAGE_TYPES[kind]
+                kw: dict[str, Any] = {}
+                for f in dataclasses.fields(cls):
+                    if f.name == "harmonic":
+                        h = item.get("harmonic", 0)
+                        if s.has("harmonic"):
+                            s._raw("harmonic")
+                        if isinstance(h, bool) or not isinstance(h, int) or h < 0 or h > 20:
+                            raise s.error("harmonic", h, "must be a whole number 0..20 (0: fixed notch)")
+                        kw["harmonic"] = h
+                    else:
+                        kw[f.name] = s.number(f.name, **_STAGE_LIMITS[f.name])
+                s.done()
+                items.append(cls(**kw))
+            stages[g] = tuple(items)
+        st_sec.done()
+    top.done()
+    return Controller(name=name, description=description, gains=gains, cross=cross, derivative=derivative,
+                      stages=stages, digital=digital, path=str(path), sha256=digest, provenance=tuple(record),
+                      claims=claims)
+
+
+#: Floors a controller file may claim to meet (see :mod:`shfes_opt.check`).
+CLAIMABLE_FLOORS = ("stability", "damping", "zone", "headroom")
+
+
+def _read_claims(cs: Section) -> dict[str, Any]:
+    """The ``[claims]`` table: the speed range and the floors the file says it meets there."""
+    floors = cs._raw("floors")
+    if not isinstance(floors, list) or not floors or any(f not in CLAIMABLE_FLOORS for f in floors):
+        raise cs.error("floors", floors, f"expected a non-empty list from {', '.join(CLAIMABLE_FLOORS)}")
+    claims: dict[str, Any] = {"floors": tuple(floors), "from_rpm": cs.bare_number("from_rpm", nonnegative=True),
+                              "to_rpm": cs.bare_number("to_rpm", nonnegative=True)}
+    if claims["to_rpm"] < claims["from_rpm"]:
+        raise cs.error("to_rpm", claims["to_rpm"], "must not be below from_rpm")
+    if "damping" in floors:
+        claims["min_damping"] = cs.bare_number("min_damping", nonnegative=True, hi=1.0)
+    if "zone" in floors:
+        claims["zone"] = cs.string("zone", ("A", "B", "C", "D"))
+    if "headroom" in floors:
+        claims["headroom"] = cs.bare_number("headroom", nonnegative=True, hi=0.99)
+    cs.done()
+    return claims
+
+
+def sensor_scaling(sensor_gains: np.ndarray) -> np.ndarray:
+    """T_u2v of Eq. (21): diag(1/G_sn), sensor volts to metres and radians."""
+    return 1.0 / np.asarray(sensor_gains, dtype=float)
+
+
+__all__ = ["Controller", "load_controller", "sensor_scaling", "ModelError"]

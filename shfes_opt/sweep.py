@@ -1,0 +1,80 @@
+"""Closed-loop sweep across speeds: Campbell diagram, damping map, sensitivity and harmonic response per speed,
+written to a result folder with the resolved model and controller that produced it."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from shfes_opt.analysis.closed import _save_fig, harmonic_response, sweep
+from shfes_opt.analysis.freq import sensitivity_peaks
+from shfes_opt.analysis.iso14839 import zone
+from shfes_opt.closedloop import AXES, ClosedLoop
+from shfes_opt.io import write_bytes_atomic, write_text_atomic
+from shfes_opt.model import RPM
+
+CAMPBELL_F_MAX_HZ = 400.0
+
+
+def per_speed_table(cl: ClosedLoop, speeds_rpm: np.ndarray, n_freq: int = 300) -> list[dict]:
+    """Per speed: max real part, min damping (poles below 1 kHz), sensitivity peak and zone per axis,
+    amplifier voltage and current amplitude bounds per axis."""
+    rows = []
+    for rpm in speeds_rpm:
+        lin = cl.linearize(rpm * RPM)
+        lam = np.linalg.eigvals(lin.A)
+        sel = np.abs(lam) <= 2 * np.pi * 1000.0
+        row = {"speed_rpm": float(rpm), "max_real_part": float(lam.real.max()),
+               "min_damping_ratio": float((-lam.real / np.maximum(np.abs(lam), 1e-300))[sel].min())}
+        if row["max_real_part"] < 0:
+            d = lin.input_slice("d_in")
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                peaks = sensitivity_peaks(lin.A, lin.B[:, d], lin.C["e"], lin.D["e"][:, d],
+                                          w_min=2 * np.pi * 0.1, w_max=2 * np.pi * 5000.0, n=n_freq)
+            h = harmonic_response(cl, lin)
+            for p in peaks:
+                row[f"sensitivity_{AXES[p.channel]}"] = p.peak_abs
+                row[f"zone_{AXES[p.channel]}"] = zone(p.peak_abs)
+            for k, a in enumerate(AXES):
+                row[f"v_amp_{a}_v"] = float(h.amplitude["v_amp"][k])
+                row[f"i_coil_{a}_a"] = float(h.amplitude["i_coil"][k])
+        rows.append(row)
+    return rows
+
+
+def run_sweep(cl: ClosedLoop, speeds_rpm: np.ndarray, out: Path) -> dict:
+    """Sweep, write the folder, return the summary (also written as ``summary.json``)."""
+    out.mkdir(parents=True, exist_ok=True)
+    meta = {"model": cl.plant.model.name, "model_sha256": cl.plant.model.sha256,
+            "controller": cl.controller.name, "controller_sha256": cl.controller.sha256}
+    camp = sweep(cl, speeds_rpm, metadata=meta)
+    camp.save(out, f_max_hz=CAMPBELL_F_MAX_HZ)
+    harmonics = tuple(cl.plant.model.sensor.runout.harmonics)
+    _save_fig(camp.plot_campbell(f_max_hz=CAMPBELL_F_MAX_HZ, harmonics=harmonics,
+                                 title=f"Campbell diagram: {cl.controller.name}"), out / "campbell.png")
+    _save_fig(camp.plot_damping(f_max_hz=1000.0, title=f"damping map: {cl.controller.name}"), out / "damping.png")
+    rows = per_speed_table(cl, speeds_rpm)
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=keys)
+    w.writeheader()
+    w.writerows(rows)
+    write_text_atomic(out / "per_speed.csv", buf.getvalue())
+    maxre = np.array([r["max_real_part"] for r in rows])
+    zeta = np.array([r["min_damping_ratio"] for r in rows])
+    summary = dict(meta, speeds_rpm=[float(s) for s in speeds_rpm],
+                   worst_max_real_part=float(maxre.max()), worst_max_real_speed_rpm=float(speeds_rpm[maxre.argmax()]),
+                   worst_min_damping_ratio=float(zeta.min()), worst_min_damping_speed_rpm=float(speeds_rpm[zeta.argmin()]),
+                   unstable_speeds_rpm=[float(s) for s, m in zip(speeds_rpm, maxre) if m >= 0])
+    write_text_atomic(out / "summary.json", json.dumps(summary, indent=1))
+    cl.plant.model.save_resolved(out / "model.resolved.json")
+    write_text_atomic(out / "controller.toml", cl.controller.save_toml())
+    if cl.controller.path:
+        write_bytes_atomic(out / "controller.source.toml", Path(cl.controller.path).read_bytes())
+    return summary

@@ -1,0 +1,69 @@
+"""shfes-check: refuses the SISO baseline over 2500-5000 rpm, naming exactly the speeds where it is unstable
+(against an independent bisection of the stability boundary), and passes what the MIMO baseline claims."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from shfes_opt.check import Floors, check, speed_grid
+from shfes_opt.cli.check import main as check_main
+from shfes_opt.model import RPM
+
+TUNING = Path(__file__).resolve().parent.parent / "tuning"
+
+
+def _boundary_rpm(cl, lo: float, hi: float) -> float:
+    """Speed where the loop's largest real part crosses zero, by bisection on dense eigenvalues [rpm]."""
+    f = lambda rpm: np.linalg.eigvals(cl.linearize(rpm * RPM).A).real.max()  # noqa: E731
+    assert f(lo) < 0 < f(hi)
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if f(mid) < 0 else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def test_speed_grid_is_dense_and_inclusive():
+    g = speed_grid(2500, 5000, 10)
+    assert g[0] == 2500 and g[-1] == 5000 and g.size == 251 and np.diff(g).max() <= 10 + 1e-9
+    assert speed_grid(0, 95, 10).size == 11
+
+
+def test_check_fails_siso_at_the_unstable_speeds(cl_siso, capsys):
+    boundary = _boundary_rpm(cl_siso, 3000.0, 5000.0)          # about 4015 rpm
+    status = check_main([str(TUNING / "baseline-siso.toml"), "--from", "2500", "--to", "5000"])
+    out = capsys.readouterr().out
+    assert status == 1 and "FAIL" in out
+    row = next(line for line in out.splitlines() if line.startswith("stability"))
+    lo, hi = (float(v) for v in re.search(r"(\d+)-(\d+)", row).groups())
+    grid = speed_grid(2500, 5000, 10)
+    assert lo == grid[grid > boundary][0] and hi == 5000.0
+
+
+def test_check_floors_are_applied(cl_mimo):
+    speeds = np.array([2500.0, 5000.0])
+    strict = check(cl_mimo, speeds, Floors(min_damping=0.05, zone="A", headroom=0.2))
+    quantities = {s.quantity for s in strict.shortfalls}
+    assert "min damping ratio" in quantities and any(q.startswith("sensitivity") for q in quantities)
+    assert any(q.startswith("amplifier voltage") for q in quantities)       # runout at 5000 rpm, no notches
+    relaxed = check(cl_mimo, speeds, Floors(min_damping=0.002, zone="C", checks=("stability", "damping", "zone")))
+    assert relaxed.passed
+    assert relaxed.worst["max_real_part"] < 0 and relaxed.worst["min_damping_ratio"] >= 0.002
+
+
+def test_check_bad_file_exits_2(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text((TUNING / "baseline-mimo.toml").read_text().replace('zone = "C"', 'zone = "E"'))
+    assert check_main([str(bad), "--claimed"]) == 2
+    err = capsys.readouterr().err
+    assert "claims.zone" in err and "'E'" in err and len(err.strip().splitlines()) == 1
+    assert check_main([str(TUNING / "baseline-siso.toml"), "--claimed"]) == 2     # SISO claims nothing
+    assert check_main([str(TUNING / "baseline-siso.toml"), "--step", "50"]) == 2  # not dense enough
+
+
+@pytest.mark.slow
+def test_check_mimo_claims_pass():
+    assert check_main([str(TUNING / "baseline-mimo.toml"), "--claimed"]) == 0

@@ -1,0 +1,121 @@
+"""The closed loop: the paper's central result (SISO loses the tilt motion at 5000 rpm, MIMO holds it), the
+cross-feedback sign against the gyroscopic convention, sensitivity against python-control, the harmonic
+response against a time-domain run, and the CLI and check."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import control
+import numpy as np
+import pytest
+from scipy.signal import lsim
+
+from shfes_opt.analysis.closed import analyze, harmonic_response
+from shfes_opt.cli.analyze import main as analyze_main
+from shfes_opt.closedloop import build_closed_loop
+from shfes_opt.control.blocks import CrossGains
+from shfes_opt.model import RPM
+
+W5000 = 5000 * RPM
+TUNING = Path(__file__).resolve().parent.parent / "tuning"
+
+
+def _max_re(cl, w, theta=None):
+    return float(np.linalg.eigvals(cl.linearize(w, theta).A).real.max())
+
+
+def test_siso_unstable_at_5000_stable_at_standstill(cl_siso):
+    assert _max_re(cl_siso, 0.0) < -1.0
+    assert _max_re(cl_siso, W5000) > 1e-3          # a true instability, not round-off
+
+
+def test_mimo_stable_at_5000_and_standstill(cl_mimo):
+    assert _max_re(cl_mimo, 0.0) < -1.0
+    assert _max_re(cl_mimo, W5000) < -1.0
+
+
+def test_siso_loses_the_backward_tilt_whirl(cl_siso):
+    """The unstable pole at 5000 rpm is the slow backward (precession) tilt whirl, near k/(Ip w)."""
+    lin = cl_siso.linearize(W5000)
+    lam, vec = np.linalg.eig(lin.A)
+    k = np.argmax(lam.real - 1e3 * (lam.imag <= 0))          # the unstable one with Im > 0
+    assert lam[k].real > 0 and 0.1 < lam[k].imag < 20.0
+    q = cl_siso.plant.layout["rotor_q"]
+    tx, ty = vec[q][0, k], vec[q][1, k]
+    r = cl_siso.plant.model.sensor.probe_radius_m              # tilt as rim displacement, to compare with x, y, z
+    assert abs(tx) * r > 10 * np.abs(vec[q][2:, k]).max()
+    assert abs(ty / tx - 1j) < 0.05                          # theta_y/theta_x = +j: backward (forward is -j)
+
+
+def test_cross_feedback_sign_follows_the_gyroscopic_convention(plant, mimo, cl_mimo):
+    """Mirror symmetry: spin -w with the cross terms negated is the reflection theta_y -> -theta_y of the loop
+    at +w, so its poles are the same; flipping the cross terms alone (wrong sign for this convention) must
+    destabilise at 5000 rpm."""
+    flipped = dataclasses.replace(mimo, cross=CrossGains(p=-mimo.cross.p, d=-mimo.cross.d))
+    cl_f = build_closed_loop(plant, flipped)
+    p_ref = np.sort_complex(cl_mimo.linearize(W5000).poles())
+    p_mirror = np.sort_complex(cl_f.linearize(-W5000).poles())
+    np.testing.assert_allclose(p_mirror, p_ref, rtol=1e-6, atol=1e-6)
+    assert _max_re(cl_f, W5000) > 0.1
+
+
+def test_sensitivity_peak_matches_python_control(cl_mimo):
+    """The refined peak against python-control's frequency response of the exported StateSpace."""
+    res = analyze(cl_mimo, 5000.0)
+    sys_ = cl_mimo.state_space(W5000)
+    for k in (0, 4):                                   # tilt and axial (python-control solves densely: slow)
+        p = res.sensitivity[k]
+        sub = sys_[k, k]                               # d_in[k] -> e[k]
+        w = p.w_peak_rad_per_s * np.linspace(0.995, 1.005, 401)
+        mag = np.abs(control.frequency_response(sub, w).complex).ravel()
+        assert p.peak_abs == pytest.approx(mag.max(), rel=1e-4)
+        assert p.peak_abs >= mag.max() * (1 - 1e-5)           # the refinement finds the top, not a flank
+        assert 1.0 < p.peak_abs < 5.0                 # Bode: a stable loop around an unstable plant peaks above 1
+
+
+def test_harmonic_response_matches_time_domain(cl_mimo):
+    """Steady amplitude of the axial amplifier under 1x axial runout at 5000 rpm: phasor against lsim."""
+    lin = cl_mimo.linearize(W5000)
+    model = cl_mimo.plant.model
+    amp = model.sensor.runout.axial_m[0]
+    h = harmonic_response(cl_mimo, lin)
+    # time domain: only the 1x axial runout (z = amp sin(w t)); the axial loop settles within a second
+    t = np.arange(0.0, 1.5, 2e-5)
+    u = np.zeros((t.size, 15))
+    u[:, lin.input_slice("runout").start + 4] = amp * np.sin(W5000 * t)
+    c = np.vstack([lin.C["v_amp"], lin.C["i_coil"]])
+    d = np.vstack([lin.D["v_amp"], lin.D["i_coil"]])
+    _, y, _ = lsim((lin.A, lin.B, c, d), u, t)
+    tail = t > 1.3
+    v_peak = np.abs(y[tail, 4]).max()
+    i_peak = np.abs(y[tail, 9]).max()
+    assert v_peak == pytest.approx(h.by_source["v_amp"]["runout_1x"][4] * 1.0, rel=2e-3)
+    assert i_peak == pytest.approx(h.by_source["i_coil"]["runout_1x"][4], rel=2e-3)
+
+
+def test_cli_closed_loop_json(capsys):
+    assert analyze_main(["--speed", "5000", "--controller", str(TUNING / "baseline-siso.toml"), "--json"]) == 0
+    siso = json.loads(capsys.readouterr().out)
+    assert siso["unstable_count"] >= 1 and siso["max_real_part"] > 0
+    assert analyze_main(["--speed", "5000", "--controller", str(TUNING / "baseline-mimo.toml"), "--json"]) == 0
+    mimo = json.loads(capsys.readouterr().out)
+    assert mimo["unstable_count"] == 0
+    for key in ("speed_rpm", "poles", "min_damping_ratio", "max_real_part", "sensitivity_peak",
+                "amplifier_voltage_amplitude_v", "amplifier_current_amplitude_a"):
+        assert key in mimo
+    assert set(mimo["sensitivity_peak"]["theta_x"]) >= {"abs", "db", "zone"}
+    assert mimo["sensitivity_peak"]["z"]["db"] == pytest.approx(20 * np.log10(mimo["sensitivity_peak"]["z"]["abs"]))
+    for f in ("baseline-siso", "baseline-mimo"):
+        assert analyze_main(["--speed", "0", "--controller", str(TUNING / f"{f}.toml"), "--json"]) == 0
+        assert json.loads(capsys.readouterr().out)["unstable_count"] == 0
+
+
+def test_cli_bad_controller_file(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text((TUNING / "baseline-mimo.toml").read_text().replace("p = { value = 1.0e4", "p = { value = -1.0e4"))
+    assert analyze_main(["--speed", "0", "--controller", str(bad)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "gains.axial.p" in err and "-10000" in err

@@ -1,0 +1,86 @@
+"""Controller blocks against their formulas (Eqs. 21-26): the CasADi realisation of each block has the
+transfer function the paper writes, a lead peaks at its centre with its maximum phase, a notch is a zero at
+its frequency, and the Pade dead time matches exp(-sT) in the band that matters."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from shfes_opt.control.blocks import (CrossGains, DerivativeFilter, Digital, Lag, Lead, Lowpass, Notch, PDGains,
+                                      pd_matrices)
+
+
+def _realised_tf(block, s: np.ndarray, omega: float = 0.0) -> np.ndarray:
+    """Transfer function of the block's ``ode`` realisation, from CasADi Jacobians (independent of ``transfer``)."""
+    n = block.n_states
+    x, e = ca.SX.sym("x", n), ca.SX.sym("e")
+    dx, y = block.ode(x if n > 1 else x[0], e, omega)
+    f = ca.Function("f", [x, e], [ca.jacobian(dx, x), ca.jacobian(dx, e), ca.jacobian(y, x), ca.jacobian(y, e)])
+    a, b, c, d = (np.array(m, dtype=float) for m in f(np.zeros(n), 0.0))
+    return np.array([(c @ np.linalg.solve(si * np.eye(n) - a, b) + d).item() for si in s])
+
+
+S = 2j * np.pi * np.logspace(-1, 4, 301)
+
+
+@pytest.mark.parametrize("block", [Lead(max_phase_deg=40.0, center_hz=150.0), Lag(zero_hz=2.0, pole_hz=0.5),
+                                   Notch(zeta=0.2, beta=1.0, frequency_hz=83.3),
+                                   Notch(zeta=0.1, beta=1.3, frequency_hz=190.0),
+                                   DerivativeFilter(cutoff_hz=1000.0), Lowpass(frequency_hz=150.0, zeta=0.5),
+                                   Digital(sample_rate_hz=1e4, computation_delay_s=1e-4, dac_limit_v=10.0)])
+def test_realisation_matches_formula(block):
+    np.testing.assert_allclose(_realised_tf(block, S), block.transfer(S), rtol=1e-9, atol=1e-12)
+
+
+def test_lead_maximum_phase_at_centre():
+    lead = Lead(max_phase_deg=35.0, center_hz=120.0)
+    f = np.linspace(60, 240, 20001)
+    ph = np.angle(lead.transfer(2j * np.pi * f), deg=True)
+    assert f[np.argmax(ph)] == pytest.approx(120.0, rel=1e-3)
+    assert ph.max() == pytest.approx(35.0, abs=1e-6)
+    alpha, _ = lead.alpha_t()
+    assert abs(lead.transfer(np.array([1e9j]))[0]) == pytest.approx(alpha, rel=1e-6)   # high-frequency gain
+
+
+def test_notch_depth_frequency_and_tracking():
+    n = Notch(zeta=0.3, beta=1.0, frequency_hz=100.0)
+    assert abs(n.transfer(np.array([2j * np.pi * 100.0]))[0]) < 1e-12           # a true zero at w
+    assert abs(n.transfer(np.array([2j * np.pi * 1e-3]))[0]) == pytest.approx(1.0, abs=1e-9)
+    # -3 dB width of (s^2+w^2)/(s^2+2 zeta w s+w^2) is 2 zeta w
+    lo = (np.sqrt(1 + 0.3**2) - 0.3) * 100.0
+    assert abs(n.transfer(np.array([2j * np.pi * lo]))[0]) == pytest.approx(np.sqrt(0.5), rel=1e-9)
+    # beta offsets the poles: with beta > 1 the high-frequency gain is 1 and DC gain 1/beta^2
+    nb = Notch(zeta=0.3, beta=1.5, frequency_hz=100.0)
+    assert abs(nb.transfer(np.array([1e-6j]))[0]) == pytest.approx(1 / 1.5**2, rel=1e-9)
+    track = Notch(zeta=0.2, beta=1.0, frequency_hz=20.0, harmonic=2)
+    w = 5000 * 2 * np.pi / 60
+    assert track.omega_n(w) == pytest.approx(2 * w)
+    assert track.omega_n(0.0) == pytest.approx(2 * np.pi * 20.0)                   # parked below its speed
+
+
+def test_lag_dc_gain_and_derivative_filter():
+    lag = Lag(zero_hz=3.0, pole_hz=1.0)
+    assert lag.transfer(np.array([0.0]))[0].real == pytest.approx(3.0)
+    d = DerivativeFilter(cutoff_hz=1000.0)
+    s = np.array([2j * np.pi * 1.0])
+    np.testing.assert_allclose(d.transfer(s), s, rtol=1e-3)         # a derivative well below its cut-off
+
+
+def test_pade_dead_time_phase():
+    dig = Digital(sample_rate_hz=1e4, computation_delay_s=1e-4, dac_limit_v=10.0)
+    assert dig.dead_time_s == pytest.approx(1.5e-4)
+    for f in (165.0, 500.0):
+        s = np.array([2j * np.pi * f])
+        assert abs(dig.transfer(s)[0]) == pytest.approx(1.0, abs=1e-12)
+        exact = -2 * np.pi * f * dig.dead_time_s
+        assert np.angle(dig.transfer(s)[0]) == pytest.approx(exact, abs=1e-4)
+
+
+def test_pd_matrices_cross_structure():
+    p, d = pd_matrices(PDGains(1.0, 10.0), PDGains(2.0, 20.0), PDGains(3.0, 30.0), CrossGains(0.5, 5.0))
+    np.testing.assert_array_equal(np.diag(p), [1, 1, 2, 2, 3])
+    assert p[0, 1] == 0.5 and p[1, 0] == -0.5                          # Eq. (22)
+    assert d[0, 1] == -5.0 and d[1, 0] == 5.0                          # Eq. (23)
+    assert np.count_nonzero(p) == 7 and np.count_nonzero(d) == 7
