@@ -58,7 +58,9 @@ def run_sweep(cl: ClosedLoop, speeds_rpm: np.ndarray, out: Path) -> dict:
     harmonics = tuple(cl.plant.model.sensor.runout.harmonics)
     _save_fig(camp.plot_campbell(f_max_hz=CAMPBELL_F_MAX_HZ, harmonics=harmonics,
                                  title=f"Campbell diagram: {cl.controller.name}"), out / "campbell.png")
-    _save_fig(camp.plot_damping(f_max_hz=1000.0, title=f"damping map: {cl.controller.name}"), out / "damping.png")
+    fig = camp.plot_damping(f_max_hz=1000.0, zeta_floor=0.0, title=f"damping map: {cl.controller.name} (poles below 1 kHz)")
+    fig.axes[0].set_ylim(-0.02, 0.25)          # the region that decides stability; well-damped poles sit above
+    _save_fig(fig, out / "damping.png")
     rows = per_speed_table(cl, speeds_rpm)
     keys = list(dict.fromkeys(k for r in rows for k in r))
     buf = io.StringIO()

@@ -33,7 +33,7 @@ def test_speed_grid_is_dense_and_inclusive():
 
 
 def test_check_fails_siso_at_the_unstable_speeds(cl_siso, capsys):
-    boundary = _boundary_rpm(cl_siso, 3000.0, 5000.0)          # about 4015 rpm
+    boundary = _boundary_rpm(cl_siso, 3000.0, 5000.0)          # 4010.3 rpm
     status = check_main([str(TUNING / "baseline-siso.toml"), "--from", "2500", "--to", "5000"])
     out = capsys.readouterr().out
     assert status == 1 and "FAIL" in out

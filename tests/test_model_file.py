@@ -99,7 +99,12 @@ def test_cli_bad_model_subprocess_no_traceback(tmp_path):
 
 
 def test_readme_lists_every_assumption(model):
-    """Every assumed number of the default model appears in the README's assumption table."""
-    readme = (DEFAULT_MODEL.parent.parent / "README.md").read_text()
-    missing = [p.key for p in model.assumptions() if f"`{p.key}`" not in readme]
+    """Every assumed number of the default model and of the baseline controllers is in the README's tables."""
+    from shfes_opt.control.controller import load_controller
+    root = DEFAULT_MODEL.parent.parent
+    readme = (root / "README.md").read_text()
+    keys = [p.key for p in model.assumptions()]
+    for f in sorted((root / "tuning").glob("*.toml")):
+        keys += [p.key for p in load_controller(f).provenance if p.kind == "assumed"]
+    missing = [k for k in keys if f"`{k}`" not in readme]
     assert not missing, missing

@@ -13,9 +13,18 @@ from shfes_opt.params import ModelError
 
 def assumption_table(path: str = str(DEFAULT_MODEL)) -> str:
     """Markdown table of every ``assumed`` entry of a model file: key, value, reason."""
-    model = load_model(path)
+    return _table(load_model(path).assumptions())
+
+
+def controller_assumption_table(path: str) -> str:
+    """Markdown table of every ``assumed`` entry of a controller file (the digital implementation)."""
+    from shfes_opt.control.controller import load_controller
+    return _table([p for p in load_controller(path).provenance if p.kind == "assumed"])
+
+
+def _table(entries: list) -> str:
     rows = ["| key | value | reason |", "|---|---|---|"]
-    for p in model.assumptions():
+    for p in entries:
         value = p.value if not isinstance(p.value, list) else ", ".join(f"{v:g}" for v in p.value)
         reason = p.source.split(":", 1)[1].strip().replace("|", "/")
         rows.append(f"| `{p.key}` | {value:g} | {reason} |" if isinstance(value, float)
@@ -24,9 +33,13 @@ def assumption_table(path: str = str(DEFAULT_MODEL)) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """``assumptions [MODEL]`` prints the model's table; ``assumptions --controller FILE`` a controller's."""
     args = sys.argv[1:] if argv is None else argv
     try:
-        print(assumption_table(*args[:1]))
+        if args[:1] == ["--controller"] and len(args) == 2:
+            print(controller_assumption_table(args[1]))
+        else:
+            print(assumption_table(*args[:1]))
     except ModelError as exc:
         print(f"assumptions: {exc}", file=sys.stderr)
         return 2
