@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     h_dense = np.array([c @ np.linalg.solve(1j * wk * eye - a, b) + dd for wk in w])
     t_dense = time.perf_counter() - t0
     err = np.abs(h_fast - h_dense).max() / np.abs(h_dense).max()
-    print(f"sensitivity 5x5 on 2000 frequencies:")
+    print("sensitivity 5x5 on 2000 frequencies:")
     print(f"  shfes_opt FrequencyEvaluator, median     {t_fast:8.3f} s   (max rel. diff. to dense {err:.1e})")
     print(f"  python-control frequency_response, once  {t_pc:8.3f} s   ({t_pc / t_fast:.0f}x slower)")
     print(f"  dense solve per frequency, once          {t_dense:8.3f} s   ({t_dense / t_fast:.0f}x slower)")

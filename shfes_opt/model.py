@@ -22,7 +22,7 @@ from shfes_opt.components.eddy import EddyParams
 from shfes_opt.components.housing import HousingParams
 from shfes_opt.components.rotor import RotorParams
 from shfes_opt.components.sensor import RunoutParams, SensorParams
-from shfes_opt.params import ModelError, Provenance, Section, read_toml
+from shfes_opt.params import Provenance, Section, read_toml
 
 RPM = 2.0 * np.pi / 60.0  #: rad/s per rpm
 

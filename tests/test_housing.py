@@ -238,7 +238,6 @@ def test_reduced_model_keeps_the_static_bearing_compliance(model, cutoff_hz):
 
 def coupled_eigenvalues(m_h, k_h, t, kp):
     """Undamped housing + rigid rotor coupled by f = Kp (T q - q_f) (Eq. 5; -f on the housing, Eq. 7)."""
-    n = m_h.shape[0]
     kd = np.diag(kp)
     m = sla.block_diag(m_h, ROTOR_MASS)
     k = np.block([[k_h + t.T @ kd @ t, -t.T @ kd], [-kd @ t, kd]])

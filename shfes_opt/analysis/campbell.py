@@ -25,13 +25,14 @@ import io
 import json
 import math
 import os
-import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from shfes_opt.io import write_bytes_atomic
 from matplotlib.figure import Figure
 from numpy.typing import ArrayLike, NDArray
 
@@ -188,23 +189,6 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same folder and ``os.replace``."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-
-
 @dataclass(frozen=True, eq=False)
 class CampbellSweep:
     """Closed-loop eigenvalues over a speed sweep.
@@ -343,9 +327,9 @@ class CampbellSweep:
         npz = io.BytesIO()
         np.savez(npz, speeds_rpm=self.speeds_rpm, eigenvalues=self.eigenvalues, whirl=self.whirl)
         paths = {"csv": out / _CSV_NAME, "json": out / _JSON_NAME, "npz": out / _NPZ_NAME}
-        _atomic_write(paths["npz"], npz.getvalue())
-        _atomic_write(paths["csv"], buf.getvalue().encode())
-        _atomic_write(paths["json"], (json.dumps(_jsonable(doc), indent=2, allow_nan=False) + "\n").encode())
+        write_bytes_atomic(paths["npz"], npz.getvalue())
+        write_bytes_atomic(paths["csv"], buf.getvalue().encode())
+        write_bytes_atomic(paths["json"], (json.dumps(_jsonable(doc), indent=2, allow_nan=False) + "\n").encode())
         return paths
 
     @classmethod
