@@ -108,3 +108,24 @@ def test_reduced_and_full_housing_agree_below_1khz(model, plant):
         for p in pf[sel]:
             err = np.min(np.abs(pr - p))
             assert err <= 1e-3 * max(abs(p), 1.0), (w, p, err)
+
+
+def test_open_loop_cli_json_reports_calibrated_housing_and_eddy_fit(capsys):
+    """Issue 2's acceptance: Table 4's 96.7 / 192 Hz within 3 %, the 60 Hz eddy datum within 0.02 and 1 deg."""
+    import json
+
+    from shfes_opt.cli.analyze import main
+    assert main(["--open-loop", "--speed", "5000", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["speed_rpm"] == 5000.0 and out["n_states"] == len(out["poles"])
+    assert out["housing_modes_hz"]["axial"] == pytest.approx(96.7, rel=0.03)
+    assert out["housing_modes_hz"]["moment"] == pytest.approx(192.0, rel=0.03)
+    assert len(out["housing_modes_hz"]["all"]) == 144
+    e = out["eddy_fit"]
+    assert e["f_hz"] == 60.0 and abs(e["magnitude"] - 0.6) < 0.02 and abs(e["phase_deg"] + 30.0) < 1.0
+    assert e["order"] == 6 and 0 < e["max_rel_error"] < 0.02
+    assert len(out["model"]["sha256"]) == 64 and out["model"]["path"].endswith("shfes-100kwh.toml")
+    assert main(["--open-loop", "--speed", "0", "--json", "--housing", "rigid"]) == 0
+    rigid = json.loads(capsys.readouterr().out)
+    unstable = sorted(p[0] for p in rigid["poles"] if p[0] > 1e-9)
+    assert unstable == pytest.approx([18.4758, 18.4758, 41.8788, 41.8788, 69.1009], rel=1e-4)

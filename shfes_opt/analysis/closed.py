@@ -152,6 +152,14 @@ class ClosedLoopAnalysis:
                          f"{j['amplifier_voltage_amplitude_v'][a]:8.3f} {j['amplifier_current_amplitude_a'][a]:8.4f}")
         return "\n".join(lines)
 
+    def save(self, folder: str | Path) -> None:
+        """Write ``analysis.json`` and ``sensitivity.png`` into ``folder`` (atomically)."""
+        save_analysis(self, folder)
+
+    def plot(self):
+        """The sensitivity figure (see :meth:`plot_sensitivity`)."""
+        return self.plot_sensitivity()
+
     def plot_sensitivity(self):
         """Figure of |S_kk| per axis with the ISO 14839-3 zone limits."""
         from matplotlib.figure import Figure
