@@ -26,6 +26,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from shfes_opt.analysis.closed import sweep  # noqa: E402
 from shfes_opt.analysis.freq import FrequencyEvaluator  # noqa: E402
 from shfes_opt.closedloop import build_closed_loop  # noqa: E402
 from shfes_opt.control.controller import load_controller  # noqa: E402
@@ -62,9 +63,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"linearisation at one speed, median         {t_lin * 1e3:8.2f} ms")
 
     speeds = np.linspace(0, 5000, 101)
-    t_sweep, _ = timed(lambda: [np.linalg.eigvals(np.array(cl.linear_function(s * RPM, theta)[0]))
-                                for s in speeds], args.repeats)
-    print(f"101-speed eigenvalue sweep, median         {t_sweep:8.3f} s  ({t_sweep / 101 * 1e3:.1f} ms a speed)")
+    t_lin101, mats = timed(lambda: [np.array(cl.linear_function(s * RPM, theta)[0]) for s in speeds], args.repeats)
+    t_eig, _ = timed(lambda: [np.linalg.eigvals(a) for a in mats], args.repeats)
+    t_sweep, _ = timed(lambda: sweep(cl, speeds), args.repeats)
+    print(f"101 linearisations                         {t_lin101:8.3f} s")
+    print(f"101 dense eigvals ({cl.n} states)            {t_eig:8.3f} s   ({t_eig / 101 * 1e3:.1f} ms each)")
+    print(f"101-speed Campbell sweep (with whirl labels, eigenvectors) {t_sweep:8.3f} s")
 
     d = lin.input_slice("d_in")
     a, b, c, dd = lin.A, lin.B[:, d], lin.C["e"], lin.D["e"][:, d]

@@ -119,3 +119,26 @@ def test_cli_bad_controller_file(tmp_path, capsys):
     assert analyze_main(["--speed", "0", "--controller", str(bad)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "gains.axial.p" in err and "-10000" in err
+
+
+def test_sweep_matches_pointwise_linearisation_and_writes_a_reproducible_folder(cl_mimo, tmp_path):
+    from shfes_opt.analysis.closed import sweep
+    from shfes_opt.control.controller import load_controller
+    from shfes_opt.sweep import run_sweep
+    speeds = np.array([0.0, 2500.0, 5000.0])
+    camp = sweep(cl_mimo, speeds)
+    for k, rpm in enumerate(speeds):
+        ref = np.sort_complex(np.linalg.eigvals(cl_mimo.linearize(rpm * RPM).A))
+        np.testing.assert_allclose(np.sort_complex(camp.eigenvalues[k]), ref, rtol=1e-9, atol=1e-9)
+    summary = run_sweep(cl_mimo, speeds, tmp_path)
+    names = {p.name for p in tmp_path.iterdir()}
+    assert {"campbell.csv", "campbell.json", "campbell.png", "damping.png", "per_speed.csv", "summary.json",
+            "model.resolved.json", "controller.toml"} <= names
+    assert not any(n.endswith(".tmp") for n in names)                    # atomic writes leave no debris
+    assert json.loads((tmp_path / "summary.json").read_text()) == summary
+    assert summary["worst_max_real_part"] < 0 and summary["unstable_speeds_rpm"] == []
+    resolved = json.loads((tmp_path / "model.resolved.json").read_text())
+    assert resolved["sha256"] == cl_mimo.plant.model.sha256 and resolved["rotor"]["mass_kg"] == 5443.0
+    again = load_controller(tmp_path / "controller.toml")                 # the controller as used, re-loadable
+    np.testing.assert_array_equal(again.pack(), cl_mimo.controller.pack())
+    assert again.parameter_names() == cl_mimo.controller.parameter_names()
