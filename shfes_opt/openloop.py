@@ -9,6 +9,8 @@ import numpy as np
 from shfes_opt.model import RPM
 from shfes_opt.plant import Plant
 
+MARGINAL_RTOL = 1e-6
+
 
 @dataclass(frozen=True)
 class OpenLoopReport:
@@ -39,7 +41,13 @@ class OpenLoopReport:
 
     @property
     def unstable_poles(self) -> np.ndarray:
-        return self.poles[self.poles.real > 0]
+        """Poles with Re > 1e-6 |s| (a gyroscopically stabilised pair sits on the axis to round-off)."""
+        return self.poles[self.poles.real > MARGINAL_RTOL * np.maximum(np.abs(self.poles), 1.0)]
+
+    @property
+    def marginal_poles(self) -> np.ndarray:
+        """Poles on the imaginary axis to within 1e-6 |s| (undamped gyroscopic whirl, free modes)."""
+        return self.poles[np.abs(self.poles.real) <= MARGINAL_RTOL * np.maximum(np.abs(self.poles), 1.0)]
 
     def to_json(self) -> dict:
         """JSON-ready dictionary (the ``--json`` output of ``shfes-analyze --open-loop``)."""
@@ -47,6 +55,7 @@ class OpenLoopReport:
             "speed_rpm": self.speed_rpm,
             "poles": [[float(p.real), float(p.imag)] for p in self.poles],
             "unstable_count": int(self.unstable_poles.size),
+            "marginal_count": int(self.marginal_poles.size),
             "housing_modes_hz": self.housing_modes_hz,
             "eddy_fit": self.eddy["tilt"],
             "eddy_fits": self.eddy,
@@ -70,11 +79,14 @@ class OpenLoopReport:
         for g, e in self.eddy.items():
             lines.append(f"eddy fit {g:6s}: {e['kind']}, order {e['order']}, at {e['f_hz']:g} Hz |F| = "
                          f"{e['magnitude']:.3f}, phase {e['phase_deg']:.2f} deg, max rel. error {e['max_rel_error']:.2e}")
-        lines += ["", f"open-loop poles [1/s] ({self.unstable_poles.size} unstable), |s| < 2e4 shown:",
-                  f"{'re':>14s} {'im':>14s} {'f [Hz]':>10s}"]
-        for p in self.poles:
-            if abs(p) < 2e4 and p.imag >= 0:
-                lines.append(f"{p.real:14.4f} {p.imag:14.4f} {abs(p) / (2 * np.pi):10.2f}")
+        shown = self.poles[(np.abs(self.poles) < 2e4) & (self.poles.imag >= 0)]
+        unstable = shown.real > MARGINAL_RTOL * np.maximum(np.abs(shown), 1.0)
+        shown = shown[np.lexsort((np.abs(shown), ~unstable))]
+        lines += ["", f"open-loop poles [1/s]: {self.unstable_poles.size} unstable, {self.marginal_poles.size} marginal;"
+                  " unstable first, then by |s|; |s| < 2e4 and Im >= 0 shown:",
+                  f"{'re':>14s} {'im':>14s} {'|s|/2pi [Hz]':>13s}"]
+        for p in shown:
+            lines.append(f"{p.real:14.4f} {p.imag:14.4f} {abs(p) / (2 * np.pi):13.2f}")
         lines.append(f"assumed values in this model: {len(self.assumptions)} (see the model file and README)")
         return "\n".join(lines)
 
