@@ -142,13 +142,16 @@ class ClosedLoopAnalysis:
                  f"(poles below {self.f_cap_hz:g} Hz)", "least-damped modes:"]
         lines += [f"  {m['f_hz']:9.2f} Hz  zeta {m['zeta']:+.4f}  ({m['re']:.3f} {m['im']:+.3f}j)"
                   for m in j["least_damped"]]
+        lines.append("loop-at-a-time margins: GM- / GM+ the gain factors below / above 1 that destabilise "
+                     "(none: no lower limit); amplitudes: runout + imbalance bound [V], [A]")
         lines.append(f"{'axis':8s} {'S peak':>7s} {'dB':>6s} zone {'at Hz':>8s} {'GM-':>6s} {'GM+':>6s} {'PM deg':>7s}"
                      f" {'V amp':>8s} {'i amp':>8s}")
         for k, a in enumerate(AXES):
             s, m = j["sensitivity_peak"][a], self.margins[k]
             p = self.sensitivity[k]
+            gm_lo = f"{m.gm_lower:6.3f}" if m.gm_lower > 0 else "  none"      # no lower limit on the gain
             lines.append(f"{a:8s} {p.peak_abs:7.3f} {p.peak_db:6.2f}    {s['zone']} {p.f_peak_hz:8.2f} "
-                         f"{m.gm_lower:6.3f} {m.gm_upper:6.2f} {m.pm_deg:7.1f} "
+                         f"{gm_lo} {m.gm_upper:6.2f} {m.pm_deg:7.1f} "
                          f"{j['amplifier_voltage_amplitude_v'][a]:8.3f} {j['amplifier_current_amplitude_a'][a]:8.4f}")
         return "\n".join(lines)
 
