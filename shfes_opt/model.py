@@ -22,7 +22,7 @@ from shfes_opt.components.eddy import EddyParams
 from shfes_opt.components.housing import HousingParams
 from shfes_opt.components.rotor import RotorParams
 from shfes_opt.components.sensor import RunoutParams, SensorParams
-from shfes_opt.params import Provenance, Section, read_toml
+from shfes_opt.params import Provenance, Section, open_parameter_file
 
 RPM = 2.0 * np.pi / 60.0  #: rad/s per rpm
 
@@ -164,13 +164,7 @@ def load_model(path: str | Path = DEFAULT_MODEL) -> ModelParams:
     ModelError
         One-line message naming the file, the key and the value.
     """
-    data, digest = read_toml(path)
-    record: list[Provenance] = []
-    top = Section(data, "", str(path), record)
-
-    meta = top.section("model")
-    name, description = meta.string("name"), meta.string("description")
-    meta.done()
+    top, record, digest, name, description = open_parameter_file(path, "model")
 
     o = top.section("options")
     options = ModelOptions(housing=o.string("housing", HOUSING_OPTIONS), eddy=o.string("eddy", EDDY_OPTIONS),

@@ -203,3 +203,19 @@ def read_toml(path: str | Path) -> tuple[dict, str]:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ModelError(p, FILE_KEY, str(p), f"is not valid TOML: {exc}") from None
     return data, hashlib.sha256(blob).hexdigest()
+
+
+def open_parameter_file(path: str | Path, meta_table: str) -> tuple[Section, list[Provenance], str, str, str]:
+    """Parse a parameter file and read its ``[meta_table]`` name and description.
+
+    Returns
+    -------
+    (top-level section, provenance record, SHA-256, name, description)
+    """
+    data, digest = read_toml(path)
+    record: list[Provenance] = []
+    top = Section(data, "", str(path), record)
+    meta = top.section(meta_table)
+    name, description = meta.string("name"), meta.string("description")
+    meta.done()
+    return top, record, digest, name, description

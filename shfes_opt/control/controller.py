@@ -21,7 +21,7 @@ import numpy as np
 from shfes_opt.components.bearing import AXIS_GROUPS
 from shfes_opt.control.blocks import (CrossGains, DerivativeFilter, Digital, Lag, Lead, Lowpass, Notch, PDGains,
                                       pd_matrices)
-from shfes_opt.params import ModelError, Provenance, Section, read_toml
+from shfes_opt.params import ModelError, Provenance, Section, open_parameter_file
 
 GROUPS = ("tilt", "radial", "axial")
 STAGE_TYPES = {"lead": Lead, "lag": Lag, "notch": Notch, "lowpass": Lowpass}
@@ -187,12 +187,7 @@ def load_controller(path: str | Path) -> Controller:
     ModelError
         One line naming the file, the key and the value.
     """
-    data, digest = read_toml(path)
-    record: list[Provenance] = []
-    top = Section(data, "", str(path), record)
-    meta = top.section("controller")
-    name, description = meta.string("name"), meta.string("description")
-    meta.done()
+    top, record, digest, name, description = open_parameter_file(path, "controller")
 
     dg = top.section("digital")
     digital = Digital(sample_rate_hz=dg.number("sample_rate_hz", positive=True),
