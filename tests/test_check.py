@@ -67,3 +67,20 @@ def test_check_bad_file_exits_2(tmp_path, capsys):
 @pytest.mark.slow
 def test_check_mimo_claims_pass():
     assert check_main([str(TUNING / "baseline-mimo.toml"), "--claimed"]) == 0
+
+
+def test_committed_results_were_made_from_the_committed_files():
+    """Each committed sweep names the hashes of the model and controller it was made from: they must be today's
+    files (re-run the sweep after changing either), and its controller copy must be byte-identical."""
+    import hashlib
+    import json
+    root = TUNING.parent
+    sha = lambda p: hashlib.sha256(p.read_bytes()).hexdigest()  # noqa: E731
+    folders = sorted(p.parent for p in (root / "results").glob("*/summary.json"))
+    assert folders
+    for folder in folders:
+        summary = json.loads((folder / "summary.json").read_text())
+        assert summary["model_sha256"] == sha(root / "models" / "shfes-100kwh.toml"), folder
+        source = TUNING / f"{summary['controller']}.toml"
+        assert summary["controller_sha256"] == sha(source), folder
+        assert (folder / "controller.source.toml").read_bytes() == source.read_bytes()
