@@ -108,3 +108,21 @@ def test_readme_lists_every_assumption(model):
         keys += [p.key for p in load_controller(f).provenance if p.kind == "assumed"]
     missing = [k for k in keys if f"`{k}`" not in readme]
     assert not missing, missing
+
+
+@pytest.mark.parametrize("value,sign,ok", [(1.0, "positive", True), (0.0, "positive", False),
+                                           (0.0, "nonnegative", True), (-1e-9, "nonnegative", False),
+                                           (-2.0, "negative", True), (0.0, "negative", False),
+                                           (float("nan"), "positive", False), (float("inf"), "positive", False),
+                                           (True, "positive", False), ("1", "positive", False)])
+def test_component_field_validation(value, sign, ok):
+    """Dataclasses built in code (not from a file) refuse bad fields too, naming owner, field and value."""
+    from shfes_opt.components.amplifier import AmplifierChannel
+    from shfes_opt.components.validation import require
+    if ok:
+        require("Owner", {"x": value}, ("x",), sign)
+    else:
+        with pytest.raises(ValueError, match=r"Owner\.x = "):
+            require("Owner", {"x": value}, ("x",), sign)
+    with pytest.raises(ValueError, match="AmplifierChannel.inductance_h = 0.0"):
+        AmplifierChannel(0.0, 1.0, 1.0, 1.0, 1.0, 1.0)

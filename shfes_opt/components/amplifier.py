@@ -18,6 +18,8 @@ from dataclasses import dataclass, fields
 import casadi as ca
 import numpy as np
 
+from shfes_opt.components.validation import require
+
 
 @dataclass(frozen=True)
 class AmplifierChannel:
@@ -47,10 +49,7 @@ class AmplifierChannel:
     current_limit_a: float
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if not np.isfinite(v) or v <= 0:
-                raise ValueError(f"AmplifierChannel.{f.name} = {v!r}: must be finite and > 0")
+        require("AmplifierChannel", self, [f.name for f in fields(self)])
 
     @property
     def bandwidth_rad_per_s(self) -> float:

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shfes_opt.components.eddy import EddyParams
+from shfes_opt.components.validation import require
 
 #: Axis groups of the five control axes, in the paper's order [theta_x, theta_y, x, y, z].
 AXIS_NAMES = ("theta_x", "theta_y", "x", "y", "z")
@@ -47,14 +48,9 @@ class BearingParams:
     eddy_axial: EddyParams
 
     def __post_init__(self) -> None:
-        for name in ("kp_tilt_n_m_per_rad", "kp_radial_n_per_m", "kp_axial_n_per_m"):
-            v = getattr(self, name)
-            if not np.isfinite(v) or v >= 0:
-                raise ValueError(f"BearingParams.{name} = {v!r}: a biased bearing's position stiffness is < 0")
-        for name in ("ki_tilt_n_m_per_a", "ki_radial_n_per_a", "ki_axial_n_per_a"):
-            v = getattr(self, name)
-            if not np.isfinite(v) or v <= 0:
-                raise ValueError(f"BearingParams.{name} = {v!r}: must be finite and > 0")
+        # a permanent-magnet biased bearing's position stiffness is negative (Table 2)
+        require("BearingParams", self, ("kp_tilt_n_m_per_rad", "kp_radial_n_per_m", "kp_axial_n_per_m"), "negative")
+        require("BearingParams", self, ("ki_tilt_n_m_per_a", "ki_radial_n_per_a", "ki_axial_n_per_a"))
 
     def kp(self) -> np.ndarray:
         """K_p per axis [N m/rad x2, N/m x3]."""

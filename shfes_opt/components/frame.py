@@ -25,10 +25,11 @@ to the element axis, and local z = x cross y.
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass, fields
 
 import numpy as np
+
+from shfes_opt.components.validation import require
 
 __all__ = [
     "BeamSection",
@@ -64,11 +65,7 @@ class BeamSection:
     torsion_j_m4: float
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if (isinstance(value, bool) or not isinstance(value, numbers.Real)
-                    or not math.isfinite(value) or value <= 0.0):
-                raise ValueError(f"BeamSection.{f.name} must be a positive finite number, got {value!r}")
+        require("BeamSection", self, [f.name for f in fields(self)])
 
     def scaled(self, bending: float = 1.0, area: float = 1.0) -> "BeamSection":
         """Return a copy with iy, iz and J multiplied by `bending` and the area by `area` [-]."""
@@ -87,9 +84,7 @@ def rectangular_section(depth_y_m: float, width_z_m: float) -> BeamSection:
     constant ``J = b t^3 (1/3 - 0.21 (t/b) (1 - t^4 / (12 b^4)))`` with b, t the long and short sides
     (Roark's formula, within about 1 % for any aspect ratio).
     """
-    for name, v in (("depth_y_m", depth_y_m), ("width_z_m", width_z_m)):
-        if not math.isfinite(v) or v <= 0.0:
-            raise ValueError(f"rectangular_section: {name} must be positive and finite, got {v!r}")
+    require("rectangular_section", {"depth_y_m": depth_y_m, "width_z_m": width_z_m}, ("depth_y_m", "width_z_m"))
     b, t = max(depth_y_m, width_z_m), min(depth_y_m, width_z_m)
     j = b * t**3 * (1.0 / 3.0 - 0.21 * (t / b) * (1.0 - t**4 / (12.0 * b**4)))
     return BeamSection(area_m2=depth_y_m * width_z_m, iy_m4=depth_y_m * width_z_m**3 / 12.0,

@@ -49,7 +49,6 @@ Caution: the paper's damping data make the Rayleigh b negative, so its ratio is 
 from __future__ import annotations
 
 import math
-import numbers
 import warnings
 from dataclasses import dataclass, fields, replace
 
@@ -65,6 +64,7 @@ from shfes_opt.components.frame import (
     rotation_matrix,
     transformation_matrix,
 )
+from shfes_opt.components.validation import require
 
 __all__ = [
     "BeamSection", "HousingParams", "HousingModel", "ReducedHousing", "CalibrationError",
@@ -94,14 +94,6 @@ _SENSOR_TY_NODES = (15, 6)
 
 I_BEAM = "i_beam"
 SOLID = "solid"
-
-
-def _positive_finite(owner: str, name: str, value: object, allow_zero: bool = False) -> None:
-    ok = (not isinstance(value, bool) and isinstance(value, numbers.Real) and math.isfinite(value)
-          and (value >= 0.0 if allow_zero else value > 0.0))
-    if not ok:
-        need = "non-negative" if allow_zero else "positive"
-        raise ValueError(f"{owner}.{name} must be a {need} finite number, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -167,7 +159,7 @@ class HousingParams:
                 if not isinstance(value, BeamSection):
                     raise TypeError(f"HousingParams.{f.name} must be a BeamSection, got {value!r}")
                 continue
-            _positive_finite("HousingParams", f.name, value, allow_zero=(f.name == "added_mass_kg"))
+            require("HousingParams", self, (f.name,), "nonnegative" if f.name == "added_mass_kg" else "positive")
         for name in ("damping_zeta_1", "damping_zeta_2", "damping_floor_zeta"):
             if getattr(self, name) >= 1.0:
                 raise ValueError(f"HousingParams.{name} must be below 1, got {getattr(self, name)!r}")
@@ -401,7 +393,7 @@ def rayleigh_coefficients(zeta1: float, f1_hz: float, zeta2: float, f2_hz: float
     f0 = 204.9 Hz.
     """
     for name, v in (("zeta1", zeta1), ("f1_hz", f1_hz), ("zeta2", zeta2), ("f2_hz", f2_hz)):
-        _positive_finite("rayleigh_coefficients", name, v)
+        require("rayleigh_coefficients", {name: v}, (name,))
     if f1_hz == f2_hz:
         raise ValueError(f"rayleigh_coefficients: f1_hz and f2_hz must differ, both are {f1_hz!r}")
     w1, w2 = 2.0 * math.pi * f1_hz, 2.0 * math.pi * f2_hz
@@ -657,7 +649,7 @@ def reduce(model: HousingModel, cutoff_hz: float) -> ReducedHousing:
     -------
     ReducedHousing
     """
-    _positive_finite("reduce", "cutoff_hz", cutoff_hz)
+    require("reduce", {"cutoff_hz": cutoff_hz}, ("cutoff_hz",))
     f, phi = natural_frequencies(model)
     kept = phi[:, f < cutoff_hz]
     resid = sla.solve(model.K, model.bearing_map.T, assume_a="pos")
@@ -737,7 +729,7 @@ def calibrate(p: HousingParams, axial_hz: float = 96.7, moment_hz: float = 192.0
     """
     for name, v in (("axial_hz", axial_hz), ("moment_hz", moment_hz), ("sag_m", sag_m), ("load_n", load_n),
                     ("rtol", rtol)):
-        _positive_finite("calibrate", name, v)
+        require("calibrate", {name: v}, (name,))
     target = np.array([axial_hz, moment_hz, sag_m])
 
     def metrics(x: np.ndarray) -> np.ndarray:

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from shfes_opt.components.validation import require
+
 
 @dataclass(frozen=True)
 class RotorParams:
@@ -44,12 +46,9 @@ class RotorParams:
     rated_speed_rad_per_s: float
 
     def __post_init__(self) -> None:
-        for name in ("mass_kg", "polar_inertia_kg_m2", "transverse_inertia_kg_m2", "rated_speed_rad_per_s"):
-            v = getattr(self, name)
-            if not np.isfinite(v) or v <= 0:
-                raise ValueError(f"RotorParams.{name} = {v!r}: must be finite and > 0")
-        if not np.isfinite(self.balance_grade_m_per_s) or self.balance_grade_m_per_s < 0:
-            raise ValueError(f"RotorParams.balance_grade_m_per_s = {self.balance_grade_m_per_s!r}: must be >= 0")
+        require("RotorParams", self, ("mass_kg", "polar_inertia_kg_m2", "transverse_inertia_kg_m2",
+                                      "rated_speed_rad_per_s"))
+        require("RotorParams", self, ("balance_grade_m_per_s",), "nonnegative")
 
     @property
     def eccentricity_m(self) -> float:

@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from shfes_opt.components.validation import require
+
 
 @dataclass(frozen=True)
 class RunoutParams:
@@ -41,8 +43,7 @@ class RunoutParams:
             vals = getattr(self, name)
             if len(vals) != n:
                 raise ValueError(f"RunoutParams.{name} has {len(vals)} values for {n} harmonics")
-            if any((not np.isfinite(v)) or v < 0 for v in vals):
-                raise ValueError(f"RunoutParams.{name} = {vals!r}: amplitudes must be finite and >= 0")
+            require(f"RunoutParams.{name}", dict(enumerate(vals)), range(n), "nonnegative")
         if any(h < 1 for h in self.harmonics):
             raise ValueError(f"RunoutParams.harmonics = {self.harmonics!r}: orders must be >= 1")
 
@@ -85,10 +86,7 @@ class SensorParams:
     runout: RunoutParams
 
     def __post_init__(self) -> None:
-        for name in ("sensitivity_v_per_m", "bandwidth_hz", "probe_radius_m"):
-            v = getattr(self, name)
-            if not np.isfinite(v) or v <= 0:
-                raise ValueError(f"SensorParams.{name} = {v!r}: must be finite and > 0")
+        require("SensorParams", self, ("sensitivity_v_per_m", "bandwidth_hz", "probe_radius_m"))
 
     @property
     def time_constant_s(self) -> float:
