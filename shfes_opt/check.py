@@ -7,17 +7,14 @@ voltage and current amplitude under runout and imbalance at most ``(1 - headroom
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
-from shfes_opt.analysis.closed import F_CAP_HZ, harmonic_response
-from shfes_opt.analysis.freq import sensitivity_peaks
+from shfes_opt.analysis.closed import F_CAP_HZ, speed_metrics
 from shfes_opt.analysis.iso14839 import zone as iso_zone
 from shfes_opt.analysis.iso14839 import zone_at_most, zone_limit
 from shfes_opt.closedloop import AXES, ClosedLoop
-from shfes_opt.model import RPM
 
 
 @dataclass(frozen=True)
@@ -100,39 +97,29 @@ def check(cl: ClosedLoop, speeds_rpm: np.ndarray, floors: Floors, theta: np.ndar
     short: list[Shortfall] = []
     worst = {"max_real_part": -np.inf, "min_damping_ratio": np.inf, "sensitivity_peak": 0.0,
              "voltage_fraction": 0.0, "current_fraction": 0.0}
+    on = floors.checks
     for rpm in speeds_rpm:
-        lin = cl.linearize(rpm * RPM, theta)
-        lam = np.linalg.eigvals(lin.A)
-        max_re = float(lam.real.max())
-        sel = np.abs(lam) <= 2 * np.pi * floors.f_cap_hz
-        zeta = float((-lam.real / np.maximum(np.abs(lam), 1e-300))[sel].min())
-        worst["max_real_part"] = max(worst["max_real_part"], max_re)
-        worst["min_damping_ratio"] = min(worst["min_damping_ratio"], zeta)
-        on = floors.checks
-        if max_re >= 0 and ("stability" in on or "zone" in on):
-            short.append(Shortfall(rpm, "stability: max Re [1/s]", max_re, 0.0))
-        if "damping" in on and zeta < floors.min_damping:
-            short.append(Shortfall(rpm, "min damping ratio", zeta, floors.min_damping))
-        if max_re < 0:
-            d = lin.input_slice("d_in")
-            with warnings.catch_warnings():
-                # near the stability boundary the eigenvectors are ill-conditioned and the Schur route is used;
-                # its check against a dense solve can differ by ~1e-5 (relative): ample for a zone decision
-                warnings.simplefilter("ignore", RuntimeWarning)
-                peaks = sensitivity_peaks(lin.A, lin.B[:, d], lin.C["e"], lin.D["e"][:, d],
-                                          w_min=2 * np.pi * 0.1, w_max=2 * np.pi * 5000.0, n=n_freq)
-            for p in peaks:
-                worst["sensitivity_peak"] = max(worst["sensitivity_peak"], p.peak_abs)
-                if "zone" in on and not zone_at_most(p.peak_abs, floors.zone):
-                    short.append(Shortfall(rpm, f"sensitivity {AXES[p.channel]} (zone {iso_zone(p.peak_abs)})",
-                                           p.peak_abs, s_lim))
-            h = harmonic_response(cl, lin)
-            for k, a in enumerate(AXES):
-                fv, fi = h.amplitude["v_amp"][k] / v_lim[k], h.amplitude["i_coil"][k] / i_lim[k]
-                worst["voltage_fraction"] = max(worst["voltage_fraction"], fv * (1 - floors.headroom))
-                worst["current_fraction"] = max(worst["current_fraction"], fi * (1 - floors.headroom))
-                if "headroom" in on and fv > 1:
-                    short.append(Shortfall(rpm, f"amplifier voltage {a} [V]", h.amplitude["v_amp"][k], v_lim[k]))
-                if "headroom" in on and fi > 1:
-                    short.append(Shortfall(rpm, f"amplifier current {a} [A]", h.amplitude["i_coil"][k], i_lim[k]))
+        m = speed_metrics(cl, rpm, theta, f_cap_hz=floors.f_cap_hz, n_freq=n_freq)
+        worst["max_real_part"] = max(worst["max_real_part"], m.max_real_part)
+        worst["min_damping_ratio"] = min(worst["min_damping_ratio"], m.min_damping_ratio)
+        if m.max_real_part >= 0 and ("stability" in on or "zone" in on):
+            short.append(Shortfall(rpm, "stability: max Re [1/s]", m.max_real_part, 0.0))
+        if "damping" in on and m.min_damping_ratio < floors.min_damping:
+            short.append(Shortfall(rpm, "min damping ratio", m.min_damping_ratio, floors.min_damping))
+        if m.peaks is None:
+            continue
+        for p in m.peaks:
+            worst["sensitivity_peak"] = max(worst["sensitivity_peak"], p.peak_abs)
+            if "zone" in on and not zone_at_most(p.peak_abs, floors.zone):
+                short.append(Shortfall(rpm, f"sensitivity {AXES[p.channel]} (zone {iso_zone(p.peak_abs)})",
+                                       p.peak_abs, s_lim))
+        amp = m.harmonic.amplitude
+        for k, a in enumerate(AXES):
+            fv, fi = amp["v_amp"][k] / v_lim[k], amp["i_coil"][k] / i_lim[k]
+            worst["voltage_fraction"] = max(worst["voltage_fraction"], fv * (1 - floors.headroom))
+            worst["current_fraction"] = max(worst["current_fraction"], fi * (1 - floors.headroom))
+            if "headroom" in on and fv > 1:
+                short.append(Shortfall(rpm, f"amplifier voltage {a} [V]", amp["v_amp"][k], v_lim[k]))
+            if "headroom" in on and fi > 1:
+                short.append(Shortfall(rpm, f"amplifier current {a} [A]", amp["i_coil"][k], i_lim[k]))
     return CheckResult(np.asarray(speeds_rpm, float), floors, tuple(short), worst)

@@ -12,7 +12,7 @@ The sensitivity seen at axis k is the transfer d_in_k -> e_k with every loop clo
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -62,7 +62,6 @@ class ClosedLoop:
     linear_function: ca.Function
     n_plant: int
     n_controller: int
-    _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def n(self) -> int:

@@ -94,20 +94,21 @@ class Section:
     def has(self, key: str) -> bool:
         return key in self._data
 
-    def _raw(self, key: str) -> Any:
+    def raw(self, key: str) -> Any:
+        """The value under ``key`` as written (no provenance), recorded as read; a missing key is an error."""
         if key not in self._data:
             raise self.error(key, MISSING, "required key is missing")
         self._used.add(key)
         return self._data[key]
 
     def section(self, key: str) -> "Section":
-        raw = self._raw(key)
+        raw = self.raw(key)
         if not isinstance(raw, dict) or ("value" in raw and set(raw) <= {"value", "source"}):
             raise self.error(key, raw, "expected a table of entries")
         return Section(raw, self._key(key), self._file, self._record)
 
     def string(self, key: str, choices: tuple[str, ...] | None = None) -> str:
-        raw = self._raw(key)
+        raw = self.raw(key)
         if not isinstance(raw, str):
             raise self.error(key, raw, "expected a string")
         if choices is not None and raw not in choices:
@@ -115,7 +116,7 @@ class Section:
         return raw
 
     def _entry(self, key: str) -> tuple[Any, str]:
-        raw = self._raw(key)
+        raw = self.raw(key)
         if not isinstance(raw, dict) or "value" not in raw:
             raise self.error(key, raw, 'expected an entry { value = ..., source = "..." }')
         extra = set(raw) - {"value", "source"}
@@ -162,7 +163,7 @@ class Section:
 
     def bare_number(self, key: str, *, nonnegative: bool = False, hi: float | None = None) -> float:
         """Read a plain number (no source): for settings such as a file's claims, not for physical values."""
-        return self._check_number(key, self._raw(key), integer=False, positive=False, nonnegative=nonnegative,
+        return self._check_number(key, self.raw(key), integer=False, positive=False, nonnegative=nonnegative,
                                   negative=False, lo=None, hi=hi)
 
     def numbers(self, key: str, *, length: int | None = None, integer: bool = False, positive: bool = False,

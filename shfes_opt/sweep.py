@@ -6,17 +6,14 @@ from __future__ import annotations
 import csv
 import io
 import json
-import warnings
 from pathlib import Path
 
 import numpy as np
 
-from shfes_opt.analysis.closed import _save_fig, harmonic_response, sweep
-from shfes_opt.analysis.freq import sensitivity_peaks
+from shfes_opt.analysis.closed import _save_fig, speed_metrics, sweep
 from shfes_opt.analysis.iso14839 import zone
 from shfes_opt.closedloop import AXES, ClosedLoop
 from shfes_opt.io import write_bytes_atomic, write_text_atomic
-from shfes_opt.model import RPM
 
 CAMPBELL_F_MAX_HZ = 400.0
 
@@ -26,24 +23,15 @@ def per_speed_table(cl: ClosedLoop, speeds_rpm: np.ndarray, n_freq: int = 300) -
     amplifier voltage and current amplitude bounds per axis."""
     rows = []
     for rpm in speeds_rpm:
-        lin = cl.linearize(rpm * RPM)
-        lam = np.linalg.eigvals(lin.A)
-        sel = np.abs(lam) <= 2 * np.pi * 1000.0
-        row = {"speed_rpm": float(rpm), "max_real_part": float(lam.real.max()),
-               "min_damping_ratio": float((-lam.real / np.maximum(np.abs(lam), 1e-300))[sel].min())}
-        if row["max_real_part"] < 0:
-            d = lin.input_slice("d_in")
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                peaks = sensitivity_peaks(lin.A, lin.B[:, d], lin.C["e"], lin.D["e"][:, d],
-                                          w_min=2 * np.pi * 0.1, w_max=2 * np.pi * 5000.0, n=n_freq)
-            h = harmonic_response(cl, lin)
-            for p in peaks:
+        m = speed_metrics(cl, rpm, n_freq=n_freq)
+        row = {"speed_rpm": float(rpm), "max_real_part": m.max_real_part, "min_damping_ratio": m.min_damping_ratio}
+        if m.peaks is not None:
+            for p in m.peaks:
                 row[f"sensitivity_{AXES[p.channel]}"] = p.peak_abs
                 row[f"zone_{AXES[p.channel]}"] = zone(p.peak_abs)
             for k, a in enumerate(AXES):
-                row[f"v_amp_{a}_v"] = float(h.amplitude["v_amp"][k])
-                row[f"i_coil_{a}_a"] = float(h.amplitude["i_coil"][k])
+                row[f"v_amp_{a}_v"] = float(m.harmonic.amplitude["v_amp"][k])
+                row[f"i_coil_{a}_a"] = float(m.harmonic.amplitude["i_coil"][k])
         rows.append(row)
     return rows
 

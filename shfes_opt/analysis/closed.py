@@ -15,6 +15,7 @@ Conventions
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -180,6 +181,40 @@ class ClosedLoopAnalysis:
         ax.legend(fontsize=7)
         ax.grid(True, which="both", alpha=0.3)
         return fig
+
+
+@dataclass(frozen=True)
+class SpeedMetrics:
+    """The quantities the check and the sweep judge at one speed.
+
+    ``peaks`` and ``harmonic`` are None when the loop is unstable there (no steady state, no finite peak).
+    """
+
+    speed_rpm: float
+    max_real_part: float
+    min_damping_ratio: float
+    peaks: tuple[PeakResult, ...] | None
+    harmonic: HarmonicResponse | None
+
+
+def speed_metrics(cl: ClosedLoop, speed_rpm: float, theta: np.ndarray | None = None, *,
+                  f_cap_hz: float = F_CAP_HZ, n_freq: int = 400) -> SpeedMetrics:
+    """Poles (max real part, min damping below ``f_cap_hz``), sensitivity peaks and harmonic response at one speed."""
+    lin = cl.linearize(speed_rpm * RPM, theta)
+    lam = np.linalg.eigvals(lin.A)
+    max_re = float(lam.real.max())
+    sel = np.abs(lam) <= 2 * np.pi * f_cap_hz
+    zeta = float((-lam.real / np.maximum(np.abs(lam), 1e-300))[sel].min())
+    if max_re >= 0:
+        return SpeedMetrics(float(speed_rpm), max_re, zeta, None, None)
+    d = lin.input_slice("d_in")
+    with warnings.catch_warnings():
+        # near the stability boundary the eigenvectors are ill-conditioned and the Schur route is used;
+        # its check against a dense solve can differ by ~1e-5 (relative): ample for a zone decision
+        warnings.simplefilter("ignore", RuntimeWarning)
+        peaks = sensitivity_peaks(lin.A, lin.B[:, d], lin.C["e"], lin.D["e"][:, d],
+                                  w_min=2 * np.pi * SENS_BAND_HZ[0], w_max=2 * np.pi * SENS_BAND_HZ[1], n=n_freq)
+    return SpeedMetrics(float(speed_rpm), max_re, zeta, tuple(peaks), harmonic_response(cl, lin))
 
 
 def analyze(cl: ClosedLoop, speed_rpm: float, theta: np.ndarray | None = None, *, f_cap_hz: float = F_CAP_HZ,

@@ -219,7 +219,7 @@ def load_controller(path: str | Path) -> Controller:
         for g in GROUPS:
             if not st_sec.has(g):
                 continue
-            raw = st_sec._raw(g)
+            raw = st_sec.raw(g)
             if not isinstance(raw, list):
                 raise st_sec.error(g, raw, "expected an array of tables [[stages.GROUP]]")
             items = []
@@ -232,7 +232,7 @@ def load_controller(path: str | Path) -> Controller:
                     if f.name == "harmonic":
                         h = item.get("harmonic", 0)
                         if s.has("harmonic"):
-                            s._raw("harmonic")
+                            s.raw("harmonic")
                         if isinstance(h, bool) or not isinstance(h, int) or h < 0 or h > 20:
                             raise s.error("harmonic", h, "must be a whole number 0..20 (0: fixed notch)")
                         kw["harmonic"] = h
@@ -254,7 +254,7 @@ CLAIMABLE_FLOORS = ("stability", "damping", "zone", "headroom")
 
 def _read_claims(cs: Section) -> dict[str, Any]:
     """The ``[claims]`` table: the speed range and the floors the file says it meets there."""
-    floors = cs._raw("floors")
+    floors = cs.raw("floors")
     if not isinstance(floors, list) or not floors or any(f not in CLAIMABLE_FLOORS for f in floors):
         raise cs.error("floors", floors, f"expected a non-empty list from {', '.join(CLAIMABLE_FLOORS)}")
     claims: dict[str, Any] = {"floors": tuple(floors), "from_rpm": cs.bare_number("from_rpm", nonnegative=True),
