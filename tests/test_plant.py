@@ -129,3 +129,41 @@ def test_open_loop_cli_json_reports_calibrated_housing_and_eddy_fit(capsys):
     rigid = json.loads(capsys.readouterr().out)
     unstable = sorted(p[0] for p in rigid["poles"] if p[0] > 1e-9)
     assert unstable == pytest.approx([18.4758, 18.4758, 41.8788, 41.8788, 69.1009], rel=1e-4)
+
+
+def test_dae_integrates_like_the_linearisation_at_small_amplitude(model):
+    """CasADi's cvodes on the nonlinear plant DAE against the exact linear solution expm(A t) x0 (rigid housing,
+    5000 rpm, a 1 um / 1 urad initial offset, no input): far inside every limit the two must agree."""
+    import casadi as ca
+    from scipy.linalg import expm
+    p = build_plant(model.with_options(housing="rigid"))
+    dae = p.dae()
+    t_end = 0.02
+    f = ca.integrator("f", "cvodes", dae, 0.0, t_end, {"abstol": 1e-14, "reltol": 1e-10})
+    x0 = np.zeros(p.layout.n)
+    x0[p.layout["rotor_q"]] = [1e-6, -1e-6, 1e-6, 2e-6, -1e-6]
+    par = np.zeros(16)
+    par[15] = 5000 * RPM
+    x_nl = np.array(f(x0=x0, p=par)["xf"]).ravel()
+    x_lin = expm(p.linearize(5000 * RPM).A * t_end) @ x0
+    q = p.layout["rotor_q"]
+    assert np.abs(x_lin[q]).max() > 2e-6                          # the unstable plant has moved (not trivial)
+    np.testing.assert_allclose(x_nl, x_lin, rtol=1e-6, atol=1e-9 * np.abs(x_lin).max())
+
+
+def test_dae_saturated_coil_current_follows_the_voltage_limit(model):
+    """A full-scale command on the axial coil: the voltage clips at V_lim, so i(t) = V_lim/R (1 - exp(-R t/L))
+    until the demand clip (current_limit_a) takes over - a closed form for the nonlinear (saturated) model."""
+    import casadi as ca
+    p = build_plant(model.with_options(housing="rigid"))
+    ch = model.amplifier.axial
+    t_end = 2e-3                                                   # i stays far below the 20 A limit
+    f = ca.integrator("f", "cvodes", p.dae(), 0.0, t_end, {"abstol": 1e-12, "reltol": 1e-10})
+    par = np.zeros(16)
+    par[4] = 10.0                                                  # v_cmd z: +10 V -> 20 A demand (clipped)
+    x = np.array(f(x0=np.zeros(p.layout.n), p=par)["xf"]).ravel()
+    i_z = x[p.layout["coil_current"]][4]
+    expected = ch.voltage_limit_v / ch.resistance_ohm * (1 - np.exp(-ch.resistance_ohm * t_end / ch.inductance_h))
+    assert expected == pytest.approx(2.0, rel=0.01)                # 300 V into 0.3 H for 2 ms
+    assert i_z == pytest.approx(expected, rel=1e-6)
+    assert ch.gain_v_per_a * (ch.current_limit_a - i_z) > ch.voltage_limit_v   # the voltage clip was active
