@@ -33,6 +33,7 @@ HOUSING_OPTIONS = ("flexible", "full", "rigid")
 EDDY_OPTIONS = ("fitted", "none")
 AMPLIFIER_OPTIONS = ("coil", "ideal")
 SENSOR_OPTIONS = ("filtered", "ideal")
+MAX_EDDY_ORDER = 30  #: largest eddy-current fit order accepted (file's max_order, or a forced order)
 
 
 @dataclass(frozen=True)
@@ -96,6 +97,23 @@ class ModelParams:
     def with_options(self, **changes: str) -> "ModelParams":
         """A copy with some component switches changed, e.g. ``with_options(housing="rigid")``."""
         return dataclasses.replace(self, options=dataclasses.replace(self.options, **changes))
+
+    def with_eddy_order(self, order: int | None) -> "ModelParams":
+        """A copy whose eddy-current fits all use a fixed order (a study of the fit), or None: each axis group's
+        order is chosen by the file's error bounds (``[bearing.eddy_fit]``), as loaded.
+
+        Parameters
+        ----------
+        order
+            Number of poles of every group's fit [-], 1..``MAX_EDDY_ORDER``, or None.
+        """
+        if order is not None and (isinstance(order, bool) or not isinstance(order, (int, np.integer))
+                                  or not 1 <= order <= MAX_EDDY_ORDER):
+            raise ValueError(f"with_eddy_order: order = {order!r}: must be an integer in 1..{MAX_EDDY_ORDER} or None")
+        b = self.bearing
+        eddy = {f"eddy_{g}": dataclasses.replace(b.eddy(g), fit_order=None if order is None else int(order))
+                for g in ("tilt", "radial", "axial")}
+        return dataclasses.replace(self, bearing=dataclasses.replace(b, **eddy))
 
     def assumptions(self) -> list[Provenance]:
         """The entries whose source is an assumption."""
@@ -186,13 +204,20 @@ def load_model(path: str | Path = DEFAULT_MODEL) -> ModelParams:
     ki = {g: b.number(k, positive=True) for g, k in
           (("tilt", "ki_tilt_n_m_per_a"), ("radial", "ki_radial_n_per_a"), ("axial", "ki_axial_n_per_a"))}
     fit = b.section("eddy_fit")
-    fit_settings = dict(fit_order=fit.number("order", integer=True, lo=1, hi=30),
+    # The order is not in the file: fit_eddy chooses the smallest one meeting both bounds (with_eddy_order forces one).
+    fit_settings = dict(fit_order=None,
+                        fit_max_phase_error_deg=fit.number("max_phase_error_deg", positive=True, hi=180.0),
+                        fit_max_magnitude_error=fit.number("max_magnitude_error", positive=True, hi=1.0),
+                        fit_max_order=fit.number("max_order", integer=True, lo=1, hi=MAX_EDDY_ORDER),
                         fit_f_min_hz=fit.number("f_min_hz", positive=True),
                         fit_f_max_hz=fit.number("f_max_hz", positive=True),
                         fit_n_samples=fit.number("n_samples", integer=True, lo=10, hi=100000))
     fit.done()
     if fit_settings["fit_f_max_hz"] <= fit_settings["fit_f_min_hz"]:
         raise fit.error("f_max_hz", fit_settings["fit_f_max_hz"], "must exceed f_min_hz")
+    if fit_settings["fit_n_samples"] < 2 * fit_settings["fit_max_order"]:
+        raise fit.error("n_samples", fit_settings["fit_n_samples"],
+                        f"must be >= 2 * max_order = {2 * fit_settings['fit_max_order']}")
     eddy_sec = b.section("eddy")
     eddy = {}
     for g in ("tilt", "radial", "axial"):

@@ -242,3 +242,208 @@ def test_params_unreachable_datum_rejected():
 def test_params_frozen():
     with pytest.raises(dataclasses.FrozenInstanceError):
         params().fit_order = 8
+
+
+# ---------------------------------------------------------------- order chosen by the error bounds (issue 6)
+GROUPS = ("tilt", "radial", "axial")
+
+
+def errors_on(fit, f_hz):
+    """Max phase error [deg] and max | |fit|/|target| - 1 | on `f_hz`, from the matrices and Cole-Cole."""
+    p = fit.params
+    alpha, fc = calibrate_fractional(p.datum_frequency_hz, p.datum_magnitude, p.datum_phase_deg)
+    ratio = freqresp(fit, f_hz) / cole_cole(f_hz, alpha, fc)
+    return np.max(np.abs(np.degrees(np.angle(ratio)))), np.max(np.abs(np.abs(ratio) - 1.0))
+
+
+def offset_grid(p):
+    """1999 log-spaced frequencies halfway between the 2000 check frequencies: none is a check or fit sample."""
+    f = p.check_frequencies_hz()
+    return np.sqrt(f[:-1] * f[1:])
+
+
+@pytest.fixture(scope="module")
+def chosen_fits(model):
+    return {g: fit_eddy(model.bearing.eddy(g)) for g in GROUPS}
+
+
+def test_model_file_states_bounds_not_order(model):
+    for g in GROUPS:
+        p = model.bearing.eddy(g)
+        assert p.fit_order is None and p.has_bounds() and p.fit_max_order >= 1
+        assert p.fit_max_phase_error_deg < 0.375  # the order-6 precession-band error that flipped a verdict
+
+
+@pytest.mark.parametrize("group", GROUPS)
+def test_chosen_fit_meets_bounds_on_independent_grids(chosen_fits, group):
+    fit = chosen_fits[group]
+    p = fit.params
+    assert fit.chosen_by_bounds and fit.meets_bounds
+    assert fit.max_phase_error_deg <= p.fit_max_phase_error_deg
+    assert fit.max_magnitude_error <= p.fit_max_magnitude_error
+    # The reported errors are the check grid's, recomputed here from the matrices and an independent target.
+    ph, mag = errors_on(fit, p.check_frequencies_hz())
+    assert fit.max_phase_error_deg == pytest.approx(ph, rel=1e-6)
+    assert fit.max_magnitude_error == pytest.approx(mag, rel=1e-6)
+    # Between the check frequencies, over the whole band, and densely on the low band (0.1-3 Hz) and the
+    # precession band (0.58-0.95 Hz).
+    for f in (offset_grid(p), np.geomspace(0.1, 3.0, 1501), np.geomspace(0.58, 0.95, 301)):
+        ph, mag = errors_on(fit, f)
+        assert ph <= p.fit_max_phase_error_deg and mag <= p.fit_max_magnitude_error, (f[0], ph, mag)
+    # The loop's state budget: each order costs 5 closed-loop states.
+    assert 1 <= fit.order <= 10
+
+
+@pytest.mark.parametrize("group", GROUPS)
+def test_chosen_order_is_minimal(chosen_fits, group):
+    fit = chosen_fits[group]
+    p = fit.params
+    if fit.order == 1:
+        return
+    lower = fit_eddy(dataclasses.replace(p, fit_order=fit.order - 1))
+    assert lower.order == fit.order - 1 and not lower.chosen_by_bounds
+    assert lower.meets_bounds is False
+    ph, mag = errors_on(lower, p.check_frequencies_hz())
+    assert ph > p.fit_max_phase_error_deg or mag > p.fit_max_magnitude_error
+
+
+def test_error_falls_with_order_on_check_grid():
+    # Measured (tilt datum): phase 0.41, 0.15, 0.053, 0.0044 deg and magnitude 9.9e-3, 3.9e-3, 5.0e-4, 1.7e-4
+    # at orders 6, 8, 10, 12.
+    fits = [fit_eddy(params(order=n)) for n in (6, 8, 10, 12)]
+    for lo, hi in zip(fits[:-1], fits[1:]):
+        assert hi.max_phase_error_deg < 0.7 * lo.max_phase_error_deg
+        assert hi.max_magnitude_error < 0.7 * lo.max_magnitude_error
+    # Order 6's phase error in the precession band, where it flipped a verdict.
+    ph6, _ = errors_on(fits[0], np.geomspace(0.58, 0.95, 301))
+    assert ph6 == pytest.approx(0.375, abs=0.01)
+
+
+def test_unmeetable_bound_raises_naming_bounds_and_best():
+    p = params(order=None, fit_max_phase_error_deg=1e-4, fit_max_magnitude_error=1e-3, fit_max_order=5)
+    with pytest.raises(ValueError, match=r"max_phase_error_deg = 0\.0001 .*max_magnitude_error = 0\.001") as info:
+        fit_eddy(p)
+    msg = str(info.value)
+    assert "\n" not in msg and "1..5" in msg and "best reached" in msg
+    best = fit_eddy(params(order=5))
+    assert f"{best.max_phase_error_deg:.3g} deg (order 5)" in msg
+
+
+def test_fixed_order_reports_bounds(model):
+    fit = fit_eddy(dataclasses.replace(model.bearing.eddy("tilt"), fit_order=6))
+    assert fit.order == 6 and not fit.chosen_by_bounds and fit.meets_bounds is False
+    sm = json.loads(json.dumps(fit.summary()))
+    assert sm["order_chosen_by"] == "fixed" and sm["meets_bounds"] is False
+    assert sm["bound_max_phase_error_deg"] == model.bearing.eddy_tilt.fit_max_phase_error_deg
+    assert sm["bound_max_magnitude_error"] == model.bearing.eddy_tilt.fit_max_magnitude_error
+    assert sm["max_phase_error_deg"] == fit.max_phase_error_deg and sm["n_check"] == 2000
+    assert fit_eddy(params()).meets_bounds is None  # no bounds given
+
+
+@pytest.mark.parametrize("order", [6, 8, 10, 12])
+def test_with_eddy_order_forces_every_group(model, order):
+    forced = model.with_eddy_order(order)
+    for g in GROUPS:
+        fit = fit_eddy(forced.bearing.eddy(g))
+        assert fit.order == order and not fit.chosen_by_bounds
+        assert forced.bearing.eddy(g).fit_max_phase_error_deg == model.bearing.eddy(g).fit_max_phase_error_deg
+    back = forced.with_eddy_order(None)
+    assert back.bearing == model.bearing
+
+
+@pytest.mark.parametrize("order", [0, -1, 6.0, True, 31])
+def test_with_eddy_order_refuses_bad_order(model, order):
+    with pytest.raises(ValueError, match="order"):
+        model.with_eddy_order(order)
+
+
+def test_forced_order_sets_plant_eddy_states(model):
+    from shfes_opt.plant import build_plant
+    for order in (6, 12):
+        plant = build_plant(model.with_eddy_order(order).with_options(housing="rigid"))
+        assert plant.layout.sizes()["eddy"] == 5 * order
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("fit_max_phase_error_deg", None),
+        ("fit_max_magnitude_error", None),
+        ("fit_max_order", None),
+        ("fit_max_phase_error_deg", -0.1),
+        ("fit_max_phase_error_deg", 0.0),
+        ("fit_max_magnitude_error", float("nan")),
+        ("fit_max_order", 0),
+        ("fit_max_order", 3.0),
+        ("fit_n_samples", 20),  # < 2 * fit_max_order
+    ],
+)
+def test_bound_params_validation_names_field(field, value):
+    good = dict(order=None, fit_max_phase_error_deg=0.1, fit_max_magnitude_error=1e-3, fit_max_order=12)
+    params(**good)
+    good[field] = value
+    with pytest.raises(ValueError, match=field):
+        params(**good)
+
+
+# ---------------------------------------------------------------- [bearing.eddy_fit] in the model file
+BAD_FIT = [
+    ("negative phase bound", (r"^(max_phase_error_deg = \{ value = )0\.1", r"\1-0.1"),
+     "bearing.eddy_fit.max_phase_error_deg", "> 0"),
+    ("zero magnitude bound", (r"^(max_magnitude_error = \{ value = )1e-3", r"\g<1>0.0"),
+     "bearing.eddy_fit.max_magnitude_error", "> 0"),
+    ("NaN phase bound", (r"^(max_phase_error_deg = \{ value = )0\.1", r"\1nan"),
+     "bearing.eddy_fit.max_phase_error_deg", "finite"),
+    ("max_order 0", (r"^(max_order = \{ value = )12", r"\g<1>0"), "bearing.eddy_fit.max_order", ">= 1"),
+    ("max_order not whole", (r"^(max_order = \{ value = )12", r"\g<1>7.5"), "bearing.eddy_fit.max_order",
+     "whole number"),
+    ("too few samples", (r"^(n_samples = \{ value = )200", r"\g<1>20"), "bearing.eddy_fit.n_samples",
+     "2 * max_order"),
+    ("missing bound", (r"^max_magnitude_error = .*\n", ""), "bearing.eddy_fit.max_magnitude_error", "missing"),
+    ("old fixed order", (r"^(max_order = .*)$", r'\1\norder = { value = 6, source = "assumed: x" }'),
+     "bearing.eddy_fit.order", "unknown key"),
+]
+
+
+@pytest.mark.parametrize("label,edit,key,reason", BAD_FIT, ids=[b[0] for b in BAD_FIT])
+def test_bad_eddy_fit_entry_is_refused_in_one_line(tmp_path, label, edit, key, reason):
+    import re
+
+    from shfes_opt.model import DEFAULT_MODEL, load_model
+    from shfes_opt.params import ModelError
+    text, n = re.subn(edit[0], edit[1], DEFAULT_MODEL.read_text(), count=1, flags=re.M)
+    assert n == 1, edit[0]
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ModelError) as info:
+        load_model(path)
+    msg = str(info.value)
+    assert "\n" not in msg
+    assert msg.startswith(str(path)) and key in msg and reason in msg, msg
+
+
+def test_cli_unmeetable_bound_exits_2_with_one_line(tmp_path, capsys):
+    import re
+
+    from shfes_opt.cli.analyze import main
+    from shfes_opt.model import DEFAULT_MODEL
+    text, n = re.subn(r"^(max_magnitude_error = \{ value = )1e-3", r"\g<1>1e-9", DEFAULT_MODEL.read_text(),
+                      count=1, flags=re.M)
+    assert n == 1
+    path = tmp_path / "tight.toml"
+    path.write_text(text)
+    assert main(["--open-loop", "--model", str(path), "--housing", "rigid"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert str(path) in err and "max_magnitude_error = 1e-09" in err and "best reached" in err
+
+
+def test_cli_eddy_order_flag(capsys):
+    from shfes_opt.cli.analyze import main
+    assert main(["--open-loop", "--json", "--housing", "rigid", "--eddy-order", "8"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert {e["order"] for e in out["eddy_fits"].values()} == {8}
+    assert {e["order_chosen_by"] for e in out["eddy_fits"].values()} == {"fixed"}
+    assert main(["--open-loop", "--eddy-order", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--eddy-order" in err

@@ -123,7 +123,8 @@ def test_open_loop_cli_json_reports_calibrated_housing_and_eddy_fit(capsys):
     assert len(out["housing_modes_hz"]["all"]) == 144
     e = out["eddy_fit"]
     assert e["f_hz"] == 60.0 and abs(e["magnitude"] - 0.6) < 0.02 and abs(e["phase_deg"] + 30.0) < 1.0
-    assert e["order"] == 6 and 0 < e["max_rel_error"] < 0.02
+    # the order the file's bounds choose: the fit meets them (checked on a dense grid in test_eddy.py)
+    assert e["order"] == 10 and e["max_phase_error_deg"] <= e["bound_max_phase_error_deg"] and e["meets_bounds"]
     assert len(out["model"]["sha256"]) == 64 and out["model"]["path"].endswith("shfes-100kwh.toml")
     assert main(["--open-loop", "--speed", "0", "--json", "--housing", "rigid"]) == 0
     rigid = json.loads(capsys.readouterr().out)

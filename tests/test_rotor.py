@@ -48,7 +48,10 @@ def test_tilt_pair_gyroscopically_stabilised_above_405_rpm(model, rigid_plant):
     tilt_scale = np.sqrt(k / it)
     below = rigid_plant.linearize(0.95 * w_crit).poles()
     above = rigid_plant.linearize(1.05 * w_crit).poles()
-    near = lambda p: p[np.abs(np.abs(p) - tilt_scale) < 0.5 * tilt_scale]  # noqa: E731
+    # the eddy fits' own poles (real, open loop) are not the rotor's: leave them out of the window
+    eddy = np.concatenate([f.poles for f in rigid_plant.eddy_fits.values()])
+    rotor = lambda p: p[np.abs(p[:, None] - eddy[None, :]).min(axis=1) > 1e-6 * tilt_scale]  # noqa: E731
+    near = lambda p: rotor(p)[np.abs(np.abs(rotor(p)) - tilt_scale) < 0.5 * tilt_scale]  # noqa: E731
     assert near(below).real.max() > 0.1 * tilt_scale
     assert abs(near(above).real).max() < 1e-6 * tilt_scale
 

@@ -25,6 +25,7 @@ Table 2 is preserved.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -41,6 +42,8 @@ __all__ = [
     "calibrate_diffusion",
     "target_response",
     "fit_eddy",
+    "fit_errors",
+    "N_CHECK",
 ]
 
 KINDS = ("fractional", "diffusion", "none")
@@ -51,6 +54,10 @@ KINDS = ("fractional", "diffusion", "none")
 _DIFFUSION_BRACKET = (1e-12, 7.0)
 # Below this |sqrt(s tau)| the slab response is evaluated from its Taylor series (0/0 at s = 0).
 _DIFFUSION_SERIES_Z = 1e-3
+#: Number of log-spaced frequencies over the fit band on which a fit's phase and magnitude errors are
+#: measured against the bounds: ten times the usual fit samples, so that the error between the samples
+#: (where a fit is least constrained) is seen, not only at them.
+N_CHECK = 2000
 
 
 # --------------------------------------------------------------------------------------------
@@ -190,22 +197,36 @@ class EddyParams:
         |F| at the datum [-], in (0, 1] (paper: 0.6). Not matched by "diffusion".
     datum_phase_deg : float
         arg F at the datum [deg], in (-90, 0] (paper: -30).
-    fit_order : int
-        Number of poles of the rational fit (>= 1; ignored, order 0, for "none").
+    fit_order : int or None
+        Number of poles of the rational fit (>= 1; ignored, order 0, for "none"), or None: the
+        smallest order in 1..`fit_max_order` whose fit meets both error bounds (see
+        :func:`fit_eddy`).
     fit_f_min_hz, fit_f_max_hz : float
         Fit band [Hz], 0 < min < max; must contain the datum frequency.
     fit_n_samples : int
-        Number of log-spaced samples over the band (>= 2 fit_order and >= 2).
+        Number of log-spaced samples over the band (>= 2 fit_order, >= 2 fit_max_order when the
+        order is chosen, and >= 2).
+    fit_max_phase_error_deg : float or None
+        Bound on |arg(F_fit / F)| over the band [deg], > 0, checked on :data:`N_CHECK`
+        log-spaced frequencies. Required when `fit_order` is None; with a fixed order it is only
+        reported against (:attr:`EddyFit.meets_bounds`).
+    fit_max_magnitude_error : float or None
+        Bound on | |F_fit| / |F| - 1 | over the band [-], > 0; as `fit_max_phase_error_deg`.
+    fit_max_order : int or None
+        Largest order tried when `fit_order` is None (>= 1).
     """
 
     kind: str
     datum_frequency_hz: float
     datum_magnitude: float
     datum_phase_deg: float
-    fit_order: int
+    fit_order: int | None
     fit_f_min_hz: float
     fit_f_max_hz: float
     fit_n_samples: int
+    fit_max_phase_error_deg: float | None = None
+    fit_max_magnitude_error: float | None = None
+    fit_max_order: int | None = None
 
     def __post_init__(self) -> None:
         def bad(name: str, why: str) -> ValueError:
@@ -221,9 +242,21 @@ class EddyParams:
                 raise bad(name, "must be a real number")
             if not np.isfinite(v):
                 raise bad(name, "must be finite")
-        for name in ("fit_order", "fit_n_samples"):
-            if not _is_int(getattr(self, name)):
-                raise bad(name, "must be an integer")
+        for name in ("fit_order", "fit_n_samples", "fit_max_order"):
+            v = getattr(self, name)
+            if not _is_int(v) and not (v is None and name != "fit_n_samples"):
+                raise bad(name, "must be an integer" + ("" if name == "fit_n_samples" else " or None"))
+        for name in ("fit_max_phase_error_deg", "fit_max_magnitude_error"):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer,
+                                                                     np.floating)):
+                raise bad(name, "must be a real number or None")
+            if not np.isfinite(v) or v <= 0:
+                raise bad(name, "must be finite and > 0")
+        if self.fit_max_order is not None and self.fit_max_order < 1:
+            raise bad("fit_max_order", "must be >= 1")
         if self.datum_frequency_hz <= 0:
             raise bad("datum_frequency_hz", "must be > 0")
         if not 0 < self.datum_magnitude <= 1:
@@ -235,15 +268,22 @@ class EddyParams:
         if self.fit_f_max_hz <= self.fit_f_min_hz:
             raise bad("fit_f_max_hz", f"must exceed fit_f_min_hz = {self.fit_f_min_hz!r}")
         if self.kind == "none":
-            if self.fit_order < 0:
+            if self.fit_order is not None and self.fit_order < 0:
                 raise bad("fit_order", "must be >= 0")
             if self.fit_n_samples < 2:
                 raise bad("fit_n_samples", "must be >= 2")
             return
-        if self.fit_order < 1:
-            raise bad("fit_order", f"must be >= 1 for kind {self.kind!r}")
-        if self.fit_n_samples < max(2, 2 * self.fit_order):
-            raise bad("fit_n_samples", f"must be >= 2 * fit_order = {2 * self.fit_order}")
+        if self.fit_order is None:
+            for name in ("fit_max_phase_error_deg", "fit_max_magnitude_error", "fit_max_order"):
+                if getattr(self, name) is None:
+                    raise bad(name, "is needed when fit_order is None (order chosen by the bounds)")
+            if self.fit_n_samples < max(2, 2 * self.fit_max_order):
+                raise bad("fit_n_samples", f"must be >= 2 * fit_max_order = {2 * self.fit_max_order}")
+        else:
+            if self.fit_order < 1:
+                raise bad("fit_order", f"must be >= 1 for kind {self.kind!r}")
+            if self.fit_n_samples < max(2, 2 * self.fit_order):
+                raise bad("fit_n_samples", f"must be >= 2 * fit_order = {2 * self.fit_order}")
         if not self.fit_f_min_hz <= self.datum_frequency_hz <= self.fit_f_max_hz:
             raise bad("datum_frequency_hz",
                       f"must lie inside the fit band [{self.fit_f_min_hz}, {self.fit_f_max_hz}] Hz")
@@ -270,6 +310,14 @@ class EddyParams:
     def sample_frequencies_hz(self) -> NDArray[np.float64]:
         """The fit's log-spaced sample frequencies [Hz]."""
         return np.geomspace(self.fit_f_min_hz, self.fit_f_max_hz, self.fit_n_samples)
+
+    def check_frequencies_hz(self) -> NDArray[np.float64]:
+        """The :data:`N_CHECK` log-spaced frequencies over the band [Hz] where the error bounds are checked."""
+        return np.geomspace(self.fit_f_min_hz, self.fit_f_max_hz, N_CHECK)
+
+    def has_bounds(self) -> bool:
+        """Whether both error bounds are set."""
+        return self.fit_max_phase_error_deg is not None and self.fit_max_magnitude_error is not None
 
 
 # --------------------------------------------------------------------------------------------
@@ -342,6 +390,12 @@ class EddyFit:
         Rational fit at `f_hz`.
     max_rel_error : float
         max |fitted - target| / |target| over the samples [-].
+    max_phase_error_deg : float
+        max |arg(fit / target)| on the :data:`N_CHECK` check frequencies over the band [deg].
+    max_magnitude_error : float
+        max | |fit| / |target| - 1 | on the check frequencies [-].
+    chosen_by_bounds : bool
+        True if the order was chosen by the bounds (``params.fit_order`` None), False if fixed.
     params : EddyParams
     """
 
@@ -356,7 +410,19 @@ class EddyFit:
     target: NDArray[np.complex128]
     fitted: NDArray[np.complex128]
     max_rel_error: float
+    max_phase_error_deg: float
+    max_magnitude_error: float
+    chosen_by_bounds: bool
     params: EddyParams = field(repr=False)
+
+    @property
+    def meets_bounds(self) -> bool | None:
+        """Whether the check-grid errors are within the parameters' bounds (None if no bounds are set)."""
+        p = self.params
+        if not p.has_bounds():
+            return None
+        return bool(self.max_phase_error_deg <= p.fit_max_phase_error_deg
+                    and self.max_magnitude_error <= p.fit_max_magnitude_error)
 
     def response(self, f_hz: ArrayLike) -> NDArray[np.complex128]:
         """Frequency response of the rational fit, C (j 2 pi f I - A)^-1 B + D [-].
@@ -398,6 +464,14 @@ class EddyFit:
             "datum_magnitude": float(p.datum_magnitude),
             "datum_phase_deg": float(p.datum_phase_deg),
             "max_rel_error": float(self.max_rel_error),
+            "max_phase_error_deg": float(self.max_phase_error_deg),
+            "max_magnitude_error": float(self.max_magnitude_error),
+            "n_check": N_CHECK,
+            "order_chosen_by": "bounds" if self.chosen_by_bounds else "fixed",
+            "bound_max_phase_error_deg": _opt_float(p.fit_max_phase_error_deg),
+            "bound_max_magnitude_error": _opt_float(p.fit_max_magnitude_error),
+            "bound_max_order": None if p.fit_max_order is None else int(p.fit_max_order),
+            "meets_bounds": self.meets_bounds,
             "dc_gain": self.dc_gain(),
             "fit_band_hz": [float(p.fit_f_min_hz), float(p.fit_f_max_hz)],
             "fit_n_samples": int(p.fit_n_samples),
@@ -405,6 +479,46 @@ class EddyFit:
         }
         out.update({k: float(v) for k, v in p.model_parameters().items()})
         return out
+
+
+def _opt_float(v: float | None) -> float | None:
+    return None if v is None else float(v)
+
+
+def fit_errors(fit: EddyFit) -> tuple[float, float]:
+    """Max phase error [deg] and max relative magnitude error [-] of `fit` against its target model.
+
+    Measured on ``fit.params.check_frequencies_hz()`` (:data:`N_CHECK` log-spaced frequencies over the
+    fit band): max |arg(F_fit / F)| and max | |F_fit| / |F| - 1 |.
+    """
+    f = fit.params.check_frequencies_hz()
+    ratio = fit.response(f) / target_response(fit.params, f)
+    return (float(np.max(np.abs(np.degrees(np.angle(ratio))))),
+            float(np.max(np.abs(np.abs(ratio) - 1.0))))
+
+
+def _fit_order(params: EddyParams, order: int, chosen_by_bounds: bool) -> EddyFit:
+    """Vector fit with `order` poles (see :func:`fit_eddy`); RuntimeError if a pole is unstable."""
+    f = params.sample_frequencies_hz()
+    target = target_response(params, f)
+    s = 2j * np.pi * f
+    weight = 1.0 / np.abs(target)
+    poles = vector_fit(np.append(0.0, s), np.append(1.0, target), order,
+                       weight=np.append(1.0, weight)).poles
+    rat = fit_residues(s, target, poles, weight=weight, fit_d=True, dc_gain=1.0)
+    a, b, c, d = rat.state_space()
+    d = np.array([[1.0 + (c @ np.linalg.solve(a, b))[0, 0]]])
+    eig = np.linalg.eigvals(a)
+    if not np.all(eig.real < 0):
+        raise RuntimeError(f"fit_eddy: fitted poles of order {order} are not all stable: {eig}")
+    fitted = _freqresp(a, b, c, d, f)
+    err = float(np.max(np.abs(fitted - target) / np.abs(target)))
+    fit = EddyFit(kind=params.kind, order=int(a.shape[0]), A=a, B=b, C=c, D=d,
+                  poles=rat.poles.copy(), f_hz=f, target=target, fitted=fitted,
+                  max_rel_error=err, max_phase_error_deg=math.nan, max_magnitude_error=math.nan,
+                  chosen_by_bounds=chosen_by_bounds, params=params)
+    ph, mag = fit_errors(fit)
+    return dataclasses.replace(fit, max_phase_error_deg=ph, max_magnitude_error=mag)
 
 
 def fit_eddy(params: EddyParams) -> EddyFit:
@@ -418,6 +532,11 @@ def fit_eddy(params: EddyParams) -> EddyFit:
     1 + C A^-1 B of the real realisation, which removes the last rounding (a change of order
     1e-16), so -C A^-1 B + D == 1 to machine precision.
 
+    If `fit_order` is None, the order is the smallest n in 1..`fit_max_order` whose fit has
+    max |arg(F_fit/F)| <= `fit_max_phase_error_deg` and max | |F_fit|/|F| - 1 | <=
+    `fit_max_magnitude_error` on :data:`N_CHECK` log-spaced frequencies over the band (a fit with an
+    unstable pole counts as failing).
+
     Parameters
     ----------
     params : EddyParams
@@ -425,29 +544,42 @@ def fit_eddy(params: EddyParams) -> EddyFit:
     Returns
     -------
     EddyFit
+
+    Raises
+    ------
+    ValueError
+        If the order is chosen by the bounds and no order up to `fit_max_order` meets both; the
+        message names the bounds and the best errors reached.
     """
     if not isinstance(params, EddyParams):
         raise TypeError(f"fit_eddy: params must be EddyParams, got {type(params).__name__}")
-    f = params.sample_frequencies_hz()
-    target = target_response(params, f)
     if params.kind == "none":
+        f = params.sample_frequencies_hz()
+        target = target_response(params, f)
         return EddyFit(kind="none", order=0, A=np.zeros((0, 0)), B=np.zeros((0, 1)),
                        C=np.zeros((1, 0)), D=np.ones((1, 1)), poles=np.zeros(0, dtype=complex),
                        f_hz=f, target=target, fitted=np.ones_like(target), max_rel_error=0.0,
-                       params=params)
+                       max_phase_error_deg=0.0, max_magnitude_error=0.0,
+                       chosen_by_bounds=params.fit_order is None, params=params)
+    if params.fit_order is not None:
+        return _fit_order(params, params.fit_order, chosen_by_bounds=False)
 
-    s = 2j * np.pi * f
-    weight = 1.0 / np.abs(target)
-    poles = vector_fit(np.append(0.0, s), np.append(1.0, target), params.fit_order,
-                       weight=np.append(1.0, weight)).poles
-    rat = fit_residues(s, target, poles, weight=weight, fit_d=True, dc_gain=1.0)
-    a, b, c, d = rat.state_space()
-    d = np.array([[1.0 + (c @ np.linalg.solve(a, b))[0, 0]]])
-    eig = np.linalg.eigvals(a)
-    if not np.all(eig.real < 0):
-        raise RuntimeError(f"fit_eddy: fitted poles are not all stable: {eig}")
-    fitted = _freqresp(a, b, c, d, f)
-    err = float(np.max(np.abs(fitted - target) / np.abs(target)))
-    return EddyFit(kind=params.kind, order=int(a.shape[0]), A=a, B=b, C=c, D=d,
-                   poles=rat.poles.copy(), f_hz=f, target=target, fitted=fitted,
-                   max_rel_error=err, params=params)
+    best_ph = best_mag = (math.inf, 0)
+    for n in range(1, params.fit_max_order + 1):
+        try:
+            fit = _fit_order(params, n, chosen_by_bounds=True)
+        except RuntimeError:
+            continue
+        if fit.meets_bounds:
+            return fit
+        best_ph = min(best_ph, (fit.max_phase_error_deg, n))
+        best_mag = min(best_mag, (fit.max_magnitude_error, n))
+    raise ValueError(
+        f"fit_eddy ({params.kind}, datum |F| = {params.datum_magnitude:g} at "
+        f"{params.datum_phase_deg:g} deg, {params.datum_frequency_hz:g} Hz): no order in "
+        f"1..{params.fit_max_order} meets max_phase_error_deg = {params.fit_max_phase_error_deg:g} "
+        f"and max_magnitude_error = {params.fit_max_magnitude_error:g} on {N_CHECK} frequencies over "
+        f"{params.fit_f_min_hz:g}..{params.fit_f_max_hz:g} Hz; best reached: phase "
+        f"{best_ph[0]:.3g} deg (order {best_ph[1]}), magnitude {best_mag[0]:.3g} (order {best_mag[1]}); "
+        "raise the bounds or max_order"
+    )
