@@ -16,7 +16,6 @@ On a shared 2-core machine threaded OpenBLAS slows the dense kernels many times 
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -25,6 +24,9 @@ import control
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from timing import timed  # noqa: E402
 
 from shfes_opt.analysis.closed import sweep  # noqa: E402
 from shfes_opt.analysis.freq import FrequencyEvaluator  # noqa: E402
@@ -35,14 +37,6 @@ from shfes_opt.plant import build_plant  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
-
-def timed(fn, repeats: int) -> tuple[float, object]:
-    times, out = [], None
-    for _ in range(repeats):
-        t = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t)
-    return statistics.median(times), out
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -29,6 +28,9 @@ import numpy as np
 import scipy.linalg as sla
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from timing import timed  # noqa: E402
 
 from shfes_opt.analysis.freq import FrequencyEvaluator, freqresp  # noqa: E402
 
@@ -58,14 +60,6 @@ def build_system(n: int, n_io: int, seed: int):
     return A, B, C, D
 
 
-def _median_time(fn, repeats: int) -> tuple[float, object]:
-    times, out = [], None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), out
-
 
 def dense_solve(A, B, C, D, w):
     eye = np.eye(A.shape[0])
@@ -89,8 +83,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"max Re(lambda) = {np.linalg.eigvals(A).real.max():.3g} 1/s; "
           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}, cpus={os.cpu_count()}")
 
-    t_eig, H_eig = _median_time(lambda: freqresp(A, B, C, D, w), args.repeats)
-    t_schur, H_schur = _median_time(lambda: freqresp(A, B, C, D, w, method="schur"), max(1, args.repeats // 2))
+    t_eig, H_eig = timed(lambda: freqresp(A, B, C, D, w), args.repeats)
+    t_schur, H_schur = timed(lambda: freqresp(A, B, C, D, w, method="schur"), max(1, args.repeats // 2))
     t0 = time.perf_counter()
     H_ctrl = np.moveaxis(control.ss(A, B, C, D)(1j * w), 2, 0)
     t_ctrl = time.perf_counter() - t0

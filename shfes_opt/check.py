@@ -1,6 +1,8 @@
 """The pole-margin check: a controller must meet every floor at every speed of a range, swept densely.
 
-Floors: (1) no pole with Re >= 0; (2) damping ratio of every pole below ``f_cap_hz`` at least
+Floors: (1) no pole with Re >= 0, in the fitted model and with the exact (unfitted) eddy response
+(:mod:`shfes_opt.exact_eddy`, at every speed of the grid: a disagreement between the two is a shortfall of its
+own, since the verdict would then hang on the fit); (2) damping ratio of every pole below ``f_cap_hz`` at least
 ``min_damping``; (3) ISO 14839-3 sensitivity peak of every axis within ``zone``; (4) each amplifier's steady
 voltage and current amplitude under runout and imbalance at most ``(1 - headroom)`` of its limit.
 """
@@ -15,6 +17,7 @@ from shfes_opt.analysis.closed import F_CAP_HZ, speed_metrics
 from shfes_opt.analysis.iso14839 import zone as iso_zone
 from shfes_opt.analysis.iso14839 import zone_at_most, zone_limit
 from shfes_opt.closedloop import AXES, ClosedLoop
+from shfes_opt.symmetry import describe_mode
 
 
 @dataclass(frozen=True)
@@ -26,9 +29,11 @@ class Floors:
     headroom: float = 0.2
     f_cap_hz: float = F_CAP_HZ
     checks: tuple[str, ...] = ("stability", "damping", "zone", "headroom")
+    exact_eddy: bool = True
 
     def describe(self) -> str:
-        parts = {"stability": "max Re < 0", "damping": f"damping >= {self.min_damping:g} below {self.f_cap_hz:g} Hz",
+        stab = "max Re < 0 (fitted and exact eddy)" if self.exact_eddy else "max Re < 0 (fitted eddy only)"
+        parts = {"stability": stab, "damping": f"damping >= {self.min_damping:g} below {self.f_cap_hz:g} Hz",
                  "zone": f"ISO 14839-3 zone <= {self.zone}", "headroom": f"amplifier headroom {self.headroom:g}"}
         return "; ".join(parts[c] for c in self.checks)
 
@@ -41,6 +46,7 @@ class Shortfall:
     quantity: str
     value: float
     limit: float
+    note: str = ""
 
 
 @dataclass(frozen=True)
@@ -56,18 +62,25 @@ class CheckResult:
 
     def table(self, max_rows: int = 60) -> str:
         """The shortfalls grouped by quantity: speed ranges, worst value and its speed."""
-        lines = [f"{'quantity':28s} {'speeds [rpm]':>22s} {'worst':>12s} {'at rpm':>8s} {'floor':>10s}"]
+        lines = [f"{'quantity':62s} {'speeds [rpm]':>22s} {'worst':>12s} {'at rpm':>8s} {'floor':>10s}  note"]
         by_q: dict[str, list[Shortfall]] = {}
         for s in self.shortfalls:
             by_q.setdefault(s.quantity, []).append(s)
         for q, rows in by_q.items():
             speeds = np.array([r.speed_rpm for r in rows])
             worst = max(rows, key=lambda r: abs(r.value - r.limit))
-            lines.append(f"{q:28s} {_ranges(speeds, self.speeds_rpm):>22s} {worst.value:12.5g} "
-                         f"{worst.speed_rpm:8.0f} {worst.limit:10.4g}")
+            lines.append(f"{q:62s} {_ranges(speeds, self.speeds_rpm):>22s} {worst.value:12.5g} "
+                         f"{worst.speed_rpm:8.0f} {worst.limit:10.4g}  {worst.note}")
         lines.append(f"{len(self.shortfalls)} shortfalls at {len({s.speed_rpm for s in self.shortfalls})} of "
                      f"{self.speeds_rpm.size} speeds")
         return "\n".join(lines[:max_rows])
+
+
+def _unstable(cl: ClosedLoop, rpm: float, m, what: str, max_re: float, roots: np.ndarray) -> Shortfall:
+    """A stability shortfall naming the rightmost root's mode (its frequency in the note)."""
+    lam = roots[np.argmax(roots.real)]
+    mode, where = describe_mode(cl, m.form, lam)
+    return Shortfall(rpm, f"{what}: max Re [1/s], {mode}", max_re, 0.0, f"at {where}")
 
 
 def _ranges(speeds: np.ndarray, grid: np.ndarray) -> str:
@@ -95,29 +108,40 @@ def check(cl: ClosedLoop, speeds_rpm: np.ndarray, floors: Floors, theta: np.ndar
     i_lim = np.array([c.current_limit_a for c in ch]) * (1 - floors.headroom)
     s_lim = zone_limit(floors.zone)
     short: list[Shortfall] = []
-    worst = {"max_real_part": -np.inf, "min_damping_ratio": np.inf, "sensitivity_peak": 0.0,
-             "voltage_fraction": 0.0, "current_fraction": 0.0}
+    # NaN: not evaluated (an unstable loop has no steady state; floors without zone or headroom need none)
+    worst = {"max_real_part": -np.inf, "exact_eddy_max_real_part": -np.inf, "min_damping_ratio": np.inf,
+             "sensitivity_peak": np.nan, "voltage_fraction": np.nan, "current_fraction": np.nan}
     on = floors.checks
     for rpm in speeds_rpm:
-        m = speed_metrics(cl, rpm, theta, f_cap_hz=floors.f_cap_hz, n_freq=n_freq)
+        m = speed_metrics(cl, rpm, theta, f_cap_hz=floors.f_cap_hz, n_freq=n_freq, exact=floors.exact_eddy,
+                          steady=bool({"zone", "headroom"} & set(on)))
         worst["max_real_part"] = max(worst["max_real_part"], m.max_real_part)
         worst["min_damping_ratio"] = min(worst["min_damping_ratio"], m.min_damping_ratio)
-        if m.max_real_part >= 0 and ("stability" in on or "zone" in on):
-            short.append(Shortfall(rpm, "stability: max Re [1/s]", m.max_real_part, 0.0))
+        judge_stability = "stability" in on or "zone" in on
+        if m.max_real_part >= 0 and judge_stability:
+            short.append(_unstable(cl, rpm, m, "stability (fitted eddy)", m.max_real_part, m.poles))
+        if m.exact is not None:
+            x = m.exact
+            worst["exact_eddy_max_real_part"] = max(worst["exact_eddy_max_real_part"], x.max_real_part)
+            if judge_stability and (x.unstable_count > 0 or x.max_real_part >= 0):
+                short.append(_unstable(cl, rpm, m, "stability (exact eddy)", x.max_real_part, x.roots))
+            if judge_stability and not (x.agrees and x.consistent):
+                short.append(Shortfall(rpm, "verdict hangs on the eddy fit: unstable count", x.fitted_unstable_count,
+                                       x.unstable_count, "fitted vs exact (limit column)"))
         if "damping" in on and m.min_damping_ratio < floors.min_damping:
             short.append(Shortfall(rpm, "min damping ratio", m.min_damping_ratio, floors.min_damping))
         if m.peaks is None:
             continue
         for p in m.peaks:
-            worst["sensitivity_peak"] = max(worst["sensitivity_peak"], p.peak_abs)
+            worst["sensitivity_peak"] = np.fmax(worst["sensitivity_peak"], p.peak_abs)
             if "zone" in on and not zone_at_most(p.peak_abs, floors.zone):
                 short.append(Shortfall(rpm, f"sensitivity {AXES[p.channel]} (zone {iso_zone(p.peak_abs)})",
                                        p.peak_abs, s_lim))
         amp = m.harmonic.amplitude
         for k, a in enumerate(AXES):
             fv, fi = amp["v_amp"][k] / v_lim[k], amp["i_coil"][k] / i_lim[k]
-            worst["voltage_fraction"] = max(worst["voltage_fraction"], fv * (1 - floors.headroom))
-            worst["current_fraction"] = max(worst["current_fraction"], fi * (1 - floors.headroom))
+            worst["voltage_fraction"] = np.fmax(worst["voltage_fraction"], fv * (1 - floors.headroom))
+            worst["current_fraction"] = np.fmax(worst["current_fraction"], fi * (1 - floors.headroom))
             if "headroom" in on and fv > 1:
                 short.append(Shortfall(rpm, f"amplifier voltage {a} [V]", amp["v_amp"][k], v_lim[k]))
             if "headroom" in on and fi > 1:

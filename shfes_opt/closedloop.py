@@ -13,6 +13,7 @@ The sensitivity seen at axis k is the transfer d_in_k -> e_k with every loop clo
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import casadi as ca
 import numpy as np
@@ -26,7 +27,7 @@ CL_OUTPUTS = ("xdot", "e", "v_cmd", "v_amp", "i_coil", "q_rotor", "q_bearing")
 
 
 #: Inputs of the linear closed loop, in column order of ``B`` and ``D``: 5 each.
-LIN_INPUTS = ("d_in", "runout", "f_imbalance")
+LIN_INPUTS = ("d_in", "runout", "f_imbalance", "d_eddy")
 #: Outputs of the linear closed loop: 5 each.
 LIN_OUTPUTS = ("e", "v_cmd", "v_amp", "i_coil", "q_rotor", "q_bearing")
 AXES = ("theta_x", "theta_y", "x", "y", "z")
@@ -35,7 +36,7 @@ AXES = ("theta_x", "theta_y", "x", "y", "z")
 @dataclass(frozen=True)
 class LinearClosedLoop:
     """Linear closed loop at one speed: ``x' = A x + B w``, ``y_name = C[name] x + D[name] w`` with
-    ``w = [d_in, runout, f_imbalance]`` (15) and the outputs of :data:`LIN_OUTPUTS` (5 each)."""
+    ``w = [d_in, runout, f_imbalance, d_eddy]`` (20) and the outputs of :data:`LIN_OUTPUTS` (5 each)."""
 
     omega_rad_per_s: float
     A: np.ndarray
@@ -67,17 +68,54 @@ class ClosedLoop:
     def n(self) -> int:
         return self.n_plant + self.n_controller
 
+    @cached_property
+    def _triplets(self) -> list[tuple[tuple[int, int], np.ndarray, np.ndarray]]:
+        """(shape, rows, columns) of each linear output's structural nonzeros (fixed by the structure)."""
+        out = []
+        for k in range(self.linear_function.n_out()):
+            sp = self.linear_function.sparsity_out(k)
+            rows, cols = sp.get_triplet()
+            out.append((sp.shape, np.asarray(rows, int), np.asarray(cols, int)))
+        return out
+
+    @cached_property
+    def symmetry(self):
+        """The quarter-turn :class:`~shfes_opt.analysis.modal.SymmetryBasis` of the state and its operator, or
+        None when the structure has none (checked against each linearisation before use)."""
+        from shfes_opt.symmetry import structural_basis
+        return structural_basis(self)
+
+    @cached_property
+    def _a_function(self) -> tuple[ca.Function, np.ndarray, np.ndarray]:
+        """A alone (the eigenvalue sweeps need nothing else): a slice of the linear function's graph."""
+        omega, theta = ca.SX.sym("omega"), ca.SX.sym("theta", self.linear_function.size1_in(1))
+        f = ca.Function("closed_loop_A", [omega, theta], [self.linear_function(omega, theta)[0]])
+        rows, cols = f.sparsity_out(0).get_triplet()
+        return f, np.asarray(rows, int), np.asarray(cols, int)
+
+    def system_matrix(self, omega_rad_per_s: float, theta: np.ndarray | None = None) -> np.ndarray:
+        """The closed-loop A at ``omega_rad_per_s`` [rad/s] (the ``A`` of :meth:`linearize`, cheaper)."""
+        th = self.controller.pack() if theta is None else np.asarray(theta, dtype=float)
+        f, rows, cols = self._a_function
+        a = np.zeros((self.n, self.n))
+        a[rows, cols] = f(omega_rad_per_s, th).nonzeros()
+        return a
+
     def linearize(self, omega_rad_per_s: float, theta: np.ndarray | None = None) -> LinearClosedLoop:
         """Exact linearisation at ``omega_rad_per_s`` [rad/s] for tuning vector ``theta`` (default: own)."""
         th = self.controller.pack() if theta is None else np.asarray(theta, dtype=float)
-        mats = [np.array(m, dtype=float) for m in self.linear_function(omega_rad_per_s, th)]
+        mats = []
+        for m, (shape, rows, cols) in zip(self.linear_function(omega_rad_per_s, th), self._triplets):
+            dense = np.zeros(shape)
+            dense[rows, cols] = m.nonzeros()        # scattering the nonzeros is 5x faster than DM -> ndarray
+            mats.append(dense)
         a, b = mats[0], mats[1]
         c = dict(zip(LIN_OUTPUTS, mats[2::2]))
         d = dict(zip(LIN_OUTPUTS, mats[3::2]))
         return LinearClosedLoop(float(omega_rad_per_s), a, b, c, d)
 
     def state_space(self, omega_rad_per_s: float, theta: np.ndarray | None = None):
-        """python-control ``StateSpace`` from [d_in (5), runout (5), f_imbalance (5)] to [e (5), v_cmd (5),
+        """python-control ``StateSpace`` from [d_in (5), runout (5), f_imbalance (5), d_eddy (5)] to [e (5), v_cmd (5),
         v_amp (5), i_coil (5), q_rotor (5), q_bearing (5)] at one speed."""
         import control
         lin = self.linearize(omega_rad_per_s, theta)
@@ -97,6 +135,7 @@ def build_closed_loop(plant: Plant, controller: Controller) -> ClosedLoop:
     omega = ca.SX.sym("omega")
     runout, f_imb = ca.SX.sym("runout", 5), ca.SX.sym("f_imbalance", 5)
     d_in, u_target = ca.SX.sym("d_in", 5), ca.SX.sym("u_target", 5)
+    d_eddy = ca.SX.sym("d_eddy", 5)
 
     xp, xc = x[:n_p], x[n_p:]
     # The sensor output does not depend on the command: evaluate the plant once for u, once for the rest.
@@ -105,13 +144,14 @@ def build_closed_loop(plant: Plant, controller: Controller) -> ClosedLoop:
     scale = sensor_scaling(plant.model.sensor.gains())
     xc_dot, v_raw = ctrl.ode(xc, scale * e, omega)
     v_cmd = clip(v_raw, np.full(5, controller.digital.dac_limit_v))
-    res = plant.function(x=xp, v_cmd=v_cmd, runout=runout, f_imbalance=f_imb, omega=omega)
+    res = plant.function(x=xp, v_cmd=v_cmd, runout=runout, f_imbalance=f_imb, omega=omega, d_eddy=d_eddy)
     xdot = ca.vertcat(res["xdot"], xc_dot)
     outs = [xdot, e, v_cmd, res["v_amp"], res["i_coil"], res["q_rotor"], res["q_bearing"]]
-    function = ca.Function("closed_loop", [x, omega, theta, runout, f_imb, d_in, u_target], outs,
-                           list(CL_INPUTS), list(CL_OUTPUTS))
+    # d_eddy is an input of the linearisation only (the exact-eddy verification); the nonlinear loop has none.
+    function = ca.Function("closed_loop", [x, omega, theta, runout, f_imb, d_in, u_target],
+                           ca.substitute(outs, [d_eddy], [ca.SX.zeros(5)]), list(CL_INPUTS), list(CL_OUTPUTS))
 
-    w = ca.vertcat(d_in, runout, f_imb)
+    w = ca.vertcat(d_in, runout, f_imb, d_eddy)
     signals = ca.vertcat(x, w, u_target)
     zero = ca.DM.zeros(signals.numel())
     jac = lambda out, wrt: ca.substitute(ca.jacobian(out, wrt), signals, zero)  # noqa: E731

@@ -20,7 +20,9 @@ sensor          sensor output voltages [V]                                  Eq. 
 ==============  ==========================================================  =========================
 
 Inputs: ``v_cmd`` (5 controller voltage commands [V]), ``runout`` (5, [rad, m], Eq. 20), ``f_imbalance``
-(5 generalised forces on the rotor [N m, N], Eq. 14) and ``omega`` (spin speed [rad/s]). The operating point
+(5 generalised forces on the rotor [N m, N], Eq. 14), ``omega`` (spin speed [rad/s]) and ``d_eddy`` (5, [A]: an
+additive perturbation of the eddy-filtered current of Eq. (5), zero in operation; it is where the exact-eddy
+verification, :mod:`shfes_opt.exact_eddy`, closes the difference between the fitted and the exact response). The operating point
 is the levitated equilibrium: every state and input zero, amplifiers unsaturated.
 """
 
@@ -38,7 +40,7 @@ from shfes_opt.components.bearing import AXIS_GROUPS
 from shfes_opt.components.eddy import EddyFit, fit_eddy
 from shfes_opt.model import ModelParams
 
-INPUT_NAMES = ("x", "v_cmd", "runout", "f_imbalance", "omega")
+INPUT_NAMES = ("x", "v_cmd", "runout", "f_imbalance", "omega", "d_eddy")
 OUTPUT_NAMES = ("xdot", "u_sensor", "v_amp", "i_coil", "q_rotor", "q_bearing", "f_bearing")
 
 
@@ -203,6 +205,7 @@ def build_plant(model: ModelParams) -> Plant:
     runout = ca.SX.sym("runout", 5)
     f_imb = ca.SX.sym("f_imbalance", 5)
     omega = ca.SX.sym("omega")
+    d_eddy = ca.SX.sym("d_eddy", 5)
 
     q_f, v_f = x[layout["rotor_q"]], x[layout["rotor_v"]]
     q_h, v_h = x[layout["housing_q"]], x[layout["housing_v"]]
@@ -217,7 +220,7 @@ def build_plant(model: ModelParams) -> Plant:
         v_amp = np.array([c.resistance_ohm for c in channels]) * i_coil  # quasi-static: no inductance
 
     e_dot = ca.mtimes(e_a, e) + ca.mtimes(e_b, i_coil)
-    i_eff = ca.mtimes(e_c, e) + ca.mtimes(e_d, i_coil)
+    i_eff = ca.mtimes(e_c, e) + ca.mtimes(e_d, i_coil) + d_eddy
 
     q_bearing = ca.mtimes(t_map, q_h) if n_h else ca.SX.zeros(5)
     q_sensed_stator = ca.mtimes(s_map, q_h) if n_h else ca.SX.zeros(5)
@@ -239,11 +242,11 @@ def build_plant(model: ModelParams) -> Plant:
         u_dot = ca.SX(0, 1)
 
     xdot = ca.vertcat(v_f, a_f, v_h, a_h, e_dot, di_dt, u_dot)
-    function = ca.Function("plant", [x, v_cmd, runout, f_imb, omega],
+    function = ca.Function("plant", [x, v_cmd, runout, f_imb, omega, d_eddy],
                            [xdot, u_s, v_amp, i_coil, q_f, q_bearing, f_em], list(INPUT_NAMES), list(OUTPUT_NAMES))
 
     # Linearisation about the equilibrium (all zero), speed left symbolic: one build serves every speed.
-    signals = ca.vertcat(x, v_cmd, runout, f_imb)
+    signals = ca.vertcat(x, v_cmd, runout, f_imb, d_eddy)
     jac = lambda out, wrt: ca.substitute(ca.jacobian(out, wrt), signals, ca.DM.zeros(signals.numel()))  # noqa: E731
     linear_function = ca.Function(
         "plant_linear", [omega],

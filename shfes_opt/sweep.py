@@ -13,18 +13,22 @@ import numpy as np
 from shfes_opt.analysis.closed import _save_fig, speed_metrics, sweep
 from shfes_opt.analysis.iso14839 import zone
 from shfes_opt.closedloop import AXES, ClosedLoop
+from shfes_opt.model import RPM
 from shfes_opt.io import write_bytes_atomic, write_text_atomic
 
 CAMPBELL_F_MAX_HZ = 400.0
 
 
-def per_speed_table(cl: ClosedLoop, speeds_rpm: np.ndarray, n_freq: int = 300) -> list[dict]:
-    """Per speed: max real part, min damping (poles below 1 kHz), sensitivity peak and zone per axis,
-    amplifier voltage and current amplitude bounds per axis."""
+def per_speed_table(cl: ClosedLoop, speeds_rpm: np.ndarray, n_freq: int = 300, lins: dict | None = None) -> list[dict]:
+    """Per speed: max real part (fitted and exact eddy), min damping (poles below 1 kHz), sensitivity peak and
+    zone per axis, amplifier voltage and current amplitude bounds per axis."""
     rows = []
+    lins = lins or {}
     for rpm in speeds_rpm:
-        m = speed_metrics(cl, rpm, n_freq=n_freq)
-        row = {"speed_rpm": float(rpm), "max_real_part": m.max_real_part, "min_damping_ratio": m.min_damping_ratio}
+        m = speed_metrics(cl, rpm, n_freq=n_freq, exact=True, lin=lins.get(rpm))
+        row = {"speed_rpm": float(rpm), "max_real_part": m.max_real_part,
+               "exact_eddy_max_real_part": m.exact.max_real_part,
+               "exact_eddy_unstable_count": m.exact.unstable_count, "min_damping_ratio": m.min_damping_ratio}
         if m.peaks is not None:
             for p in m.peaks:
                 row[f"sensitivity_{AXES[p.channel]}"] = p.peak_abs
@@ -41,7 +45,8 @@ def run_sweep(cl: ClosedLoop, speeds_rpm: np.ndarray, out: Path) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     meta = {"model": cl.plant.model.name, "model_sha256": cl.plant.model.sha256,
             "controller": cl.controller.name, "controller_sha256": cl.controller.sha256}
-    camp = sweep(cl, speeds_rpm, metadata=meta)
+    lins = {rpm: cl.linearize(rpm * RPM) for rpm in speeds_rpm}          # one linearisation per speed
+    camp = sweep(cl, speeds_rpm, metadata=meta, lins=lins)
     camp.save(out, f_max_hz=CAMPBELL_F_MAX_HZ)
     harmonics = tuple(cl.plant.model.sensor.runout.harmonics)
     _save_fig(camp.plot_campbell(f_max_hz=CAMPBELL_F_MAX_HZ, harmonics=harmonics,
@@ -49,7 +54,7 @@ def run_sweep(cl: ClosedLoop, speeds_rpm: np.ndarray, out: Path) -> dict:
     fig = camp.plot_damping(f_max_hz=1000.0, zeta_floor=0.0, title=f"damping map: {cl.controller.name} (poles below 1 kHz)")
     fig.axes[0].set_ylim(-0.02, 0.25)          # the region that decides stability; well-damped poles sit above
     _save_fig(fig, out / "damping.png")
-    rows = per_speed_table(cl, speeds_rpm)
+    rows = per_speed_table(cl, speeds_rpm, lins=lins)
     keys = list(dict.fromkeys(k for r in rows for k in r))
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=keys)
@@ -57,9 +62,13 @@ def run_sweep(cl: ClosedLoop, speeds_rpm: np.ndarray, out: Path) -> dict:
     w.writerows(rows)
     write_text_atomic(out / "per_speed.csv", buf.getvalue())
     maxre = np.array([r["max_real_part"] for r in rows])
+    exact = np.array([r["exact_eddy_max_real_part"] for r in rows])
     zeta = np.array([r["min_damping_ratio"] for r in rows])
     summary = dict(meta, speeds_rpm=[float(s) for s in speeds_rpm],
                    worst_max_real_part=float(maxre.max()), worst_max_real_speed_rpm=float(speeds_rpm[maxre.argmax()]),
+                   worst_exact_eddy_max_real_part=float(exact.max()),
+                   exact_eddy_unstable_speeds_rpm=[float(s) for s, r in zip(speeds_rpm, rows)
+                                                   if r["exact_eddy_unstable_count"] > 0],
                    worst_min_damping_ratio=float(zeta.min()), worst_min_damping_speed_rpm=float(speeds_rpm[zeta.argmin()]),
                    unstable_speeds_rpm=[float(s) for s, m in zip(speeds_rpm, maxre) if m >= 0])
     write_text_atomic(out / "summary.json", json.dumps(summary, indent=1))

@@ -15,16 +15,18 @@ Conventions
 from __future__ import annotations
 
 import json
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from shfes_opt.analysis.campbell import CampbellSweep, campbell_sweep
-from shfes_opt.analysis.freq import FrequencyEvaluator, Margins, PeakResult, loop_margins, sensitivity_peaks
+from shfes_opt.analysis.freq import Margins, PeakResult, loop_margins
 from shfes_opt.analysis.iso14839 import zone
+from shfes_opt.analysis.modal import ModalForm, diagonal_peaks, modal_form
 from shfes_opt.closedloop import AXES, LIN_OUTPUTS, ClosedLoop, LinearClosedLoop
+from shfes_opt.exact_eddy import ExactEddyResult
+from shfes_opt.exact_eddy import verify as verify_exact
 from shfes_opt.io import write_text_atomic
 from shfes_opt.model import RPM
 
@@ -45,31 +47,36 @@ class HarmonicResponse:
     by_source: dict
 
 
-def harmonic_response(cl: ClosedLoop, lin: LinearClosedLoop) -> HarmonicResponse:
-    """Steady response of the linear closed loop to the model's runout and imbalance at ``lin``'s speed."""
+def harmonic_response(cl: ClosedLoop, lin: LinearClosedLoop, form: ModalForm | None = None) -> HarmonicResponse:
+    """Steady response of the linear closed loop to the model's runout and imbalance at ``lin``'s speed.
+
+    With ``form`` (the loop's modal form) the response is a modal sum; without it, a dense solve per source.
+    """
     w = lin.omega_rad_per_s
     model = cl.plant.model
-    sources = []  # (label, frequency, 15-vector input phasor)
+    sources = []  # (label, frequency, input phasor over [runout, f_imbalance])
     for n, c in model.sensor.runout.phasors():
-        u = np.zeros(15, complex)
-        u[lin.input_slice("runout")] = c
-        sources.append((f"runout_{n}x", n * w, u))
+        sources.append((f"runout_{n}x", n * w, np.concatenate([c, np.zeros(5)])))
     rotor = model.rotor
-    u = np.zeros(15, complex)
-    u[lin.input_slice("f_imbalance")] = rotor.mass_kg * rotor.eccentricity_m * w**2 * np.array([0, 0, 1, -1j, 0])
-    sources.append(("imbalance_1x", w, u))
+    f_imb = rotor.mass_kg * rotor.eccentricity_m * w**2 * np.array([0, 0, 1, -1j, 0])
+    sources.append(("imbalance_1x", w, np.concatenate([np.zeros(5), f_imb])))
+    cols = np.r_[lin.input_slice("runout"), lin.input_slice("f_imbalance")]
+    b = lin.B[:, cols]
+    c = np.vstack([lin.C[name] for name in LIN_OUTPUTS])
+    d = np.vstack([lin.D[name] for name in LIN_OUTPUTS])[:, cols]
+    freqs = np.array([f for _, f, _ in sources])
+    if form is not None:
+        g = form.transfer(c, b, d)(1j * freqs)
+    else:
+        n_x = lin.A.shape[0]
+        g = np.stack([c @ np.linalg.solve(1j * f * np.eye(n_x) - lin.A, b) + d for f in freqs])
     by_source = {name: {} for name in LIN_OUTPUTS}
     amp = {name: np.zeros(5) for name in LIN_OUTPUTS}
-    n_x = lin.A.shape[0]
-    for label, f, u in sources:
-        if f == 0.0:
-            x = np.linalg.solve(-lin.A, lin.B @ u) if np.any(u) else np.zeros(n_x)
-        else:
-            x = np.linalg.solve(1j * f * np.eye(n_x) - lin.A, lin.B @ u)
-        for name in LIN_OUTPUTS:
-            a = np.abs(lin.C[name] @ x + lin.D[name] @ u)
-            by_source[name][label] = a
-            amp[name] = amp[name] + a
+    for (label, _, u), gk in zip(sources, g):
+        y = np.abs(gk @ u)
+        for j, name in enumerate(LIN_OUTPUTS):
+            by_source[name][label] = y[5 * j:5 * j + 5]
+            amp[name] = amp[name] + y[5 * j:5 * j + 5]
     return HarmonicResponse(lin.omega_rad_per_s / RPM, amp, by_source)
 
 
@@ -88,11 +95,11 @@ class ClosedLoopAnalysis:
     sens_w: np.ndarray = field(repr=False)
     sens_diag: np.ndarray = field(repr=False)
 
+    exact: ExactEddyResult | None = None
+
     @property
     def damping(self) -> np.ndarray:
-        lam = self.poles
-        with np.errstate(invalid="ignore", divide="ignore"):
-            return np.where(np.abs(lam) > 0, -lam.real / np.abs(lam), 0.0)
+        return damping_ratios(self.poles)
 
     @property
     def min_damping_ratio(self) -> float:
@@ -122,6 +129,7 @@ class ClosedLoopAnalysis:
             "damping_f_cap_hz": self.f_cap_hz,
             "max_real_part": self.max_real_part,
             "unstable_count": self.unstable_count,
+            **(self.exact.to_json() if self.exact is not None else {}),
             "least_damped": self.least_damped(),
             "sensitivity_peak": {AXES[p.channel]: {"abs": _num(p.peak_abs), "db": _num(p.peak_db),
                                                    "zone": zone(p.peak_abs), "f_hz": _num(p.f_peak_hz)}
@@ -140,7 +148,13 @@ class ClosedLoopAnalysis:
         j = self.to_json()
         lines = [f"speed {self.speed_rpm:g} rpm: {self.poles.size} closed-loop poles, {self.unstable_count} unstable, "
                  f"max Re {self.max_real_part:.3f} 1/s, min damping {self.min_damping_ratio:.4f} "
-                 f"(poles below {self.f_cap_hz:g} Hz)", "least-damped modes:"]
+                 f"(poles below {self.f_cap_hz:g} Hz)"]
+        if self.exact is not None:
+            x = self.exact
+            lines.append(f"exact eddy response: {x.unstable_count} unstable (argument principle), max Re "
+                         f"{x.max_real_part:.4f} 1/s (Newton-refined roots below {x.f_cap_hz:g} Hz)"
+                         + ("" if x.agrees else "  ** DISAGREES with the fitted model: the verdict hangs on the fit **"))
+        lines.append("least-damped modes:")
         lines += [f"  {m['f_hz']:9.2f} Hz  zeta {m['zeta']:+.4f}  ({m['re']:.3f} {m['im']:+.3f}j)"
                   for m in j["least_damped"]]
         lines.append("loop-at-a-time margins: GM- / GM+ the gain factors below / above 1 that destabilise "
@@ -187,7 +201,8 @@ class ClosedLoopAnalysis:
 class SpeedMetrics:
     """The quantities the check and the sweep judge at one speed.
 
-    ``peaks`` and ``harmonic`` are None when the loop is unstable there (no steady state, no finite peak).
+    ``peaks`` and ``harmonic`` are None when the fitted loop is unstable there (no steady state, no finite
+    peak); ``exact`` is the exact-eddy verdict (:mod:`shfes_opt.exact_eddy`), None when not asked for.
     """
 
     speed_rpm: float
@@ -195,47 +210,64 @@ class SpeedMetrics:
     min_damping_ratio: float
     peaks: tuple[PeakResult, ...] | None
     harmonic: HarmonicResponse | None
+    exact: ExactEddyResult | None = None
+    poles: np.ndarray | None = field(default=None, repr=False)
+    form: ModalForm | None = field(default=None, repr=False)
+
+
+def modal_form_of(cl: ClosedLoop, lin: LinearClosedLoop) -> ModalForm:
+    """The loop's modal form at one linearisation, split by its rotation symmetry where that holds."""
+    from shfes_opt.symmetry import closed_loop_basis
+    return modal_form(lin.A, closed_loop_basis(cl, lin.A))
+
+
+def damping_ratios(lam: np.ndarray) -> np.ndarray:
+    """-Re/|lambda| of each pole (0 for a pole at the origin) [-]."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(np.abs(lam) > 0, -lam.real / np.abs(lam), 0.0)
 
 
 def speed_metrics(cl: ClosedLoop, speed_rpm: float, theta: np.ndarray | None = None, *,
-                  f_cap_hz: float = F_CAP_HZ, n_freq: int = 400) -> SpeedMetrics:
-    """Poles (max real part, min damping below ``f_cap_hz``), sensitivity peaks and harmonic response at one speed."""
-    lin = cl.linearize(speed_rpm * RPM, theta)
-    lam = np.linalg.eigvals(lin.A)
+                  f_cap_hz: float = F_CAP_HZ, n_freq: int = 400, exact: bool = False,
+                  lin: LinearClosedLoop | None = None, steady: bool = True) -> SpeedMetrics:
+    """Poles (max real part, min damping below ``f_cap_hz``), sensitivity peaks, harmonic response and, with
+    ``exact``, the exact-eddy verdict at one speed, from one linearisation (``lin``, made here if not given).
+    ``steady=False`` skips the sensitivity peaks and the harmonic response (for floors that need neither)."""
+    lin = cl.linearize(speed_rpm * RPM, theta) if lin is None else lin
+    form = modal_form_of(cl, lin)
+    lam = form.poles()
     max_re = float(lam.real.max())
-    sel = np.abs(lam) <= 2 * np.pi * f_cap_hz
-    zeta = float((-lam.real / np.maximum(np.abs(lam), 1e-300))[sel].min())
-    if max_re >= 0:
-        return SpeedMetrics(float(speed_rpm), max_re, zeta, None, None)
+    zeta = float(damping_ratios(lam)[np.abs(lam) <= 2 * np.pi * f_cap_hz].min())
+    ex = verify_exact(lin, form, cl.plant.eddy_fits, speed_rpm, f_cap_hz) if exact else None
+    if max_re >= 0 or not steady:
+        return SpeedMetrics(float(speed_rpm), max_re, zeta, None, None, ex, lam, form)
     d = lin.input_slice("d_in")
-    with warnings.catch_warnings():
-        # near the stability boundary the eigenvectors are ill-conditioned and the Schur route is used;
-        # its check against a dense solve can differ by ~1e-5 (relative): ample for a zone decision
-        warnings.simplefilter("ignore", RuntimeWarning)
-        peaks = sensitivity_peaks(lin.A, lin.B[:, d], lin.C["e"], lin.D["e"][:, d],
-                                  w_min=2 * np.pi * SENS_BAND_HZ[0], w_max=2 * np.pi * SENS_BAND_HZ[1], n=n_freq)
-    return SpeedMetrics(float(speed_rpm), max_re, zeta, tuple(peaks), harmonic_response(cl, lin))
+    tr = form.transfer(lin.C["e"], lin.B[:, d], lin.D["e"][:, d])
+    peaks = diagonal_peaks(tr, lam, w_min=2 * np.pi * SENS_BAND_HZ[0], w_max=2 * np.pi * SENS_BAND_HZ[1], n=n_freq)
+    return SpeedMetrics(float(speed_rpm), max_re, zeta, tuple(peaks), harmonic_response(cl, lin, form), ex, lam,
+                        form)
 
 
 def analyze(cl: ClosedLoop, speed_rpm: float, theta: np.ndarray | None = None, *, f_cap_hz: float = F_CAP_HZ,
             n_freq: int = 2000) -> ClosedLoopAnalysis:
-    """Full closed-loop analysis at ``speed_rpm`` [rpm]."""
+    """Full closed-loop analysis at ``speed_rpm`` [rpm], with the exact-eddy verdict beside the fitted one."""
     lin = cl.linearize(speed_rpm * RPM, theta)
-    poles = lin.poles()
-    b_d, c_e, d_ed = lin.B[:, lin.input_slice("d_in")], lin.C["e"], lin.D["e"][:, lin.input_slice("d_in")]
+    m = speed_metrics(cl, speed_rpm, theta, f_cap_hz=f_cap_hz, n_freq=n_freq, exact=True, lin=lin)
+    d = lin.input_slice("d_in")
+    tr = modal_form_of(cl, lin).transfer(lin.C["e"], lin.B[:, d], lin.D["e"][:, d])
     w = 2 * np.pi * np.logspace(np.log10(SENS_BAND_HZ[0]), np.log10(SENS_BAND_HZ[1]), n_freq)
-    if poles.real.max() < 0:
-        peaks = tuple(sensitivity_peaks(lin.A, b_d, c_e, d_ed, w_min=w[0], w_max=w[-1], n=n_freq))
+    if m.peaks is not None:
+        peaks = m.peaks
     else:   # an unstable loop has no meaningful sensitivity peak: report infinity
         peaks = tuple(PeakResult(k, float("inf"), float("inf"), float("nan"), float("nan")) for k in range(5))
-    diag = FrequencyEvaluator(lin.A, b_d, c_e, d_ed).diagonal(w)
+    diag = tr.diagonal(1j * w)
     margins = tuple(loop_margins(diag[:, k], w) for k in range(5))
     ch = cl.plant.model.amplifier.channels()
-    return ClosedLoopAnalysis(speed_rpm=float(speed_rpm), poles=poles, f_cap_hz=f_cap_hz, sensitivity=peaks,
+    return ClosedLoopAnalysis(speed_rpm=float(speed_rpm), poles=m.poles, f_cap_hz=f_cap_hz, sensitivity=peaks,
                               margins=margins, harmonic=harmonic_response(cl, lin),
                               voltage_limit_v=np.array([c.voltage_limit_v for c in ch]),
                               current_limit_a=np.array([c.current_limit_a for c in ch]),
-                              sens_w=w, sens_diag=diag)
+                              sens_w=w, sens_diag=diag, exact=m.exact)
 
 
 def whirl_pairs(cl: ClosedLoop) -> list[tuple[int, int]]:
@@ -245,11 +277,17 @@ def whirl_pairs(cl: ClosedLoop) -> list[tuple[int, int]]:
 
 
 def sweep(cl: ClosedLoop, speeds_rpm: np.ndarray, theta: np.ndarray | None = None, *,
-          metadata: dict | None = None) -> CampbellSweep:
-    """Dense closed-loop eigenvalue sweep with whirl labels (Campbell diagram and damping map)."""
-    th = cl.controller.pack() if theta is None else theta
-    return campbell_sweep(speeds_rpm, lambda w: np.array(cl.linear_function(w, th)[0], dtype=float),
-                          whirl_pairs(cl), metadata=metadata or {})
+          metadata: dict | None = None, lins: dict | None = None) -> CampbellSweep:
+    """Dense closed-loop eigenvalue sweep with whirl labels (Campbell diagram and damping map).
+
+    ``lins`` maps speed [rpm] to a linearisation already made (the sweep folder reuses the per-speed table's).
+    """
+    lins = lins or {}
+    by_omega = {float(rpm) * 2.0 * np.pi / 60.0: lin.A for rpm, lin in lins.items()}
+
+    def system_matrix(w: float) -> np.ndarray:
+        return by_omega[w] if w in by_omega else cl.system_matrix(w, theta)
+    return campbell_sweep(speeds_rpm, system_matrix, whirl_pairs(cl), metadata=metadata or {})
 
 
 def save_analysis(result: ClosedLoopAnalysis, folder: str | Path) -> None:

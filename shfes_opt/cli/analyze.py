@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from shfes_opt.model import AMPLIFIER_OPTIONS, DEFAULT_MODEL, EDDY_OPTIONS, HOUSING_OPTIONS, SENSOR_OPTIONS
+from shfes_opt.model import (AMPLIFIER_OPTIONS, DEFAULT_MODEL, EDDY_OPTIONS, HOUSING_OPTIONS, MAX_EDDY_ORDER,
+                             SENSOR_OPTIONS)
 from shfes_opt.params import ModelError
 
 
@@ -28,6 +29,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.add_argument("--housing", choices=HOUSING_OPTIONS, help="override the model's housing option")
     p.add_argument("--eddy", choices=EDDY_OPTIONS, help="override the model's eddy-current option")
+    p.add_argument("--eddy-order", type=int, metavar="N",
+                   help="fixed order of every eddy-current fit [-] (default: the smallest order meeting the model's "
+                        "[bearing.eddy_fit] error bounds)")
     p.add_argument("--amplifier", choices=AMPLIFIER_OPTIONS, help="override the model's amplifier option")
     p.add_argument("--sensor", choices=SENSOR_OPTIONS, help="override the model's sensor option")
     return p
@@ -70,13 +74,29 @@ def main(argv: list[str] | None = None) -> int:
             raise UsageError("--sweep needs --controller FILE and --out DIR")
         speeds = parse_sweep(args.sweep) if args.sweep else None
         overrides = {k: getattr(args, k) for k in ("housing", "eddy", "amplifier", "sensor") if getattr(args, k)}
+        if args.eddy_order is not None and not 1 <= args.eddy_order <= MAX_EDDY_ORDER:
+            raise UsageError(f"--eddy-order = {args.eddy_order}: must be in 1..{MAX_EDDY_ORDER}")
         model, controller = load_inputs(args.model, args.controller, overrides)
+        if args.eddy_order is not None:
+            model = model.with_eddy_order(args.eddy_order)
     except (ModelError, UsageError) as exc:
         print(f"shfes-analyze: {exc}", file=sys.stderr)
         return 2
+    except ValueError as exc:  # e.g. --eddy-order above what the model's n_samples can fit
+        print(f"shfes-analyze: {args.model}: {exc}", file=sys.stderr)
+        return 2
+    from shfes_opt.parallel import single_blas_thread
+    with single_blas_thread():
+        return _run(args, model, controller, speeds)
 
+
+def _run(args, model, controller, speeds) -> int:
     from shfes_opt.plant import build_plant
-    plant = build_plant(model)
+    try:
+        plant = build_plant(model)
+    except ValueError as exc:  # e.g. no eddy fit order meets the model's error bounds
+        print(f"shfes-analyze: {model.path}: {exc}", file=sys.stderr)
+        return 2
     if args.open_loop:
         from shfes_opt.openloop import open_loop_report
         report = open_loop_report(plant, args.speed)
@@ -91,7 +111,8 @@ def main(argv: list[str] | None = None) -> int:
         summary = run_sweep(cl, speeds, Path(args.out))
         print(json.dumps(summary, indent=1) if args.json else
               f"swept {len(speeds)} speeds {speeds[0]:g}..{speeds[-1]:g} rpm: worst max Re "
-              f"{summary['worst_max_real_part']:.4g} 1/s at {summary['worst_max_real_speed_rpm']:g} rpm, "
+              f"{summary['worst_max_real_part']:.4g} 1/s at {summary['worst_max_real_speed_rpm']:g} rpm (exact eddy "
+              f"{summary['worst_exact_eddy_max_real_part']:.4g} 1/s), "
               f"min damping {summary['worst_min_damping_ratio']:.4g} at {summary['worst_min_damping_speed_rpm']:g} "
               f"rpm; files in {args.out}")
         return 0

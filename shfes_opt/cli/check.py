@@ -10,9 +10,11 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import time
 
 from shfes_opt.model import DEFAULT_MODEL
 from shfes_opt.params import ModelError
+from shfes_opt.parallel import single_blas_thread
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -28,6 +30,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--headroom", type=float,
                    help="fraction of each amplifier limit kept free under runout and imbalance (default 0.2)")
     p.add_argument("--claimed", action="store_true", help="take range and floors from each file's [claims]")
+    p.add_argument("--eddy-order", type=int, metavar="N",
+                   help="fit every eddy-current response at order N (a study of the fit; default: the order the "
+                        "model file's error bounds choose)")
+    p.add_argument("--no-exact-eddy", dest="exact_eddy", action="store_false",
+                   help="judge stability on the fitted eddy model only (skips the exact-eddy verification)")
     return p
 
 
@@ -42,6 +49,8 @@ def main(argv: list[str] | None = None) -> int:
         if not (math.isfinite(args.step) and 0 < args.step <= 10.0):
             raise ValueError(f"--step = {args.step!r}: must be in (0, 10] rpm (the check sweeps densely)")
         model = load_model(args.model)
+        if args.eddy_order is not None:
+            model = model.with_eddy_order(args.eddy_order)
         controllers = [load_controller(f) for f in args.files]
         jobs = []
         for c in controllers:
@@ -52,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
                                         else claims.get(key, default))
             lo, hi = get("from_rpm", 2500.0), get("to_rpm", 5000.0)
             floors = Floors(min_damping=get("min_damping", 0.005), zone=get("zone", "C"),
-                            headroom=get("headroom", 0.2),
+                            headroom=get("headroom", 0.2), exact_eddy=args.exact_eddy,
                             checks=claims.get("floors", ("stability", "damping", "zone", "headroom")))
             if not (0 <= lo <= hi) or not (0 <= floors.headroom < 1) or not (0 <= floors.min_damping < 1):
                 raise ValueError(f"{c.path}: range {lo:g}..{hi:g} rpm, min damping {floors.min_damping:g} or "
@@ -61,15 +70,23 @@ def main(argv: list[str] | None = None) -> int:
     except (ModelError, ValueError) as exc:
         print(f"shfes-check: {exc}", file=sys.stderr)
         return 2
-    plant = build_plant(model)
+    try:
+        plant = build_plant(model)
+    except ValueError as exc:
+        print(f"shfes-check: {args.model}: {exc}", file=sys.stderr)
+        return 2
     status = 0
     for c, speeds, floors in jobs:
-        result = check(build_closed_loop(plant, c), speeds, floors)
+        t0 = time.perf_counter()
+        with single_blas_thread():
+            result = check(build_closed_loop(plant, c), speeds, floors)
+        exact = (f" (exact eddy {result.worst['exact_eddy_max_real_part']:.4g})" if floors.exact_eddy else "")
         head = (f"{c.path}: {speeds.size} speeds {speeds[0]:g}..{speeds[-1]:g} rpm; floors: {floors.describe()}"
-                f"{' (claimed)' if args.claimed else ''}; worst: max Re "
-                f"{result.worst['max_real_part']:.4g} 1/s, damping {result.worst['min_damping_ratio']:.4g}, "
-                f"sensitivity {result.worst['sensitivity_peak']:.3f}, voltage {result.worst['voltage_fraction']:.2f}"
-                f" and current {result.worst['current_fraction']:.2f} of the limits")
+                f"{' (claimed)' if args.claimed else ''}; {time.perf_counter() - t0:.1f} s; worst: max Re "
+                f"{result.worst['max_real_part']:.4g}{exact} 1/s, damping {result.worst['min_damping_ratio']:.4g}, "
+                f"sensitivity {_num(result.worst['sensitivity_peak'], '.3f')}, voltage "
+                f"{_num(result.worst['voltage_fraction'], '.2f')} and current "
+                f"{_num(result.worst['current_fraction'], '.2f')} of the limits")
         print(head)
         if result.passed:
             print("PASS")
@@ -78,6 +95,10 @@ def main(argv: list[str] | None = None) -> int:
             print("FAIL")
             status = 1
     return status
+
+
+def _num(x: float, fmt: str) -> str:
+    return "n/a" if math.isnan(x) else format(x, fmt)
 
 
 if __name__ == "__main__":

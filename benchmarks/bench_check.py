@@ -1,0 +1,114 @@
+"""Benchmark: the pole-margin check and its parts, against the previous code path run in the same process.
+
+Figures (default model, MIMO baseline, BLAS pinned to one thread by threadpoolctl as the commands do):
+
+1. the 101-speed eigenvalue sweep (0..5000 rpm): linearisation plus all eigenvalues per speed.
+   Baseline: CasADi DM -> ndarray conversion of A and dense ``eigvals`` (the previous code).
+   Now: scattered nonzeros and ``block_eigvals`` on the quarter-turn symmetry blocks (commutation verified at
+   every speed).
+2. ``check`` over 0..5000 rpm every 10 rpm (501 speeds) with every floor: stability (fitted and exact eddy),
+   damping, ISO zone, amplifier headroom. Baseline: the previous per-speed evaluation (dense eigvals,
+   Schur-based ``sensitivity_peaks`` on 400 frequencies with scalar refinement, dense harmonic solves, no
+   exact-eddy verification), timed on 21 of the 501 speeds and scaled to 501 (it would take minutes).
+3. the exact-eddy verification at 5000 rpm (argument-principle count and Newton refinement).
+
+    python benchmarks/bench_check.py [--repeats 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from timing import timed  # noqa: E402
+
+from shfes_opt.analysis.closed import SENS_BAND_HZ, harmonic_response, modal_form_of  # noqa: E402
+from shfes_opt.analysis.freq import sensitivity_peaks  # noqa: E402
+from shfes_opt.analysis.modal import block_eigvals  # noqa: E402
+from shfes_opt.check import Floors, check, speed_grid  # noqa: E402
+from shfes_opt.closedloop import build_closed_loop  # noqa: E402
+from shfes_opt.control.controller import load_controller  # noqa: E402
+from shfes_opt.exact_eddy import verify  # noqa: E402
+from shfes_opt.model import RPM, load_model  # noqa: E402
+from shfes_opt.parallel import single_blas_thread  # noqa: E402
+from shfes_opt.plant import build_plant  # noqa: E402
+from shfes_opt.symmetry import closed_loop_basis  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+
+def old_speed_metrics(cl, rpm: float) -> None:
+    """The previous per-speed evaluation (dense algebra throughout, fitted eddy model only)."""
+    lin = cl.linearize(rpm * RPM)
+    lam = np.linalg.eigvals(lin.A)
+    if lam.real.max() >= 0:
+        return
+    d = lin.input_slice("d_in")
+    sensitivity_peaks(lin.A, lin.B[:, d], lin.C["e"], lin.D["e"][:, d], w_min=2 * np.pi * SENS_BAND_HZ[0],
+                      w_max=2 * np.pi * SENS_BAND_HZ[1], n=400)
+    harmonic_response(cl, lin)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args(argv)
+    with single_blas_thread():
+        plant = build_plant(load_model())
+        cl = build_closed_loop(plant, load_controller(ROOT / "tuning" / "baseline-mimo.toml"))
+        theta = cl.controller.pack()
+        print(f"closed loop: {cl.n} states; medians of {args.repeats} runs unless said")
+        speeds = np.linspace(0, 5000, 101)
+
+        def sweep_old():
+            return [np.linalg.eigvals(np.array(cl.linear_function(s * RPM, theta)[0], dtype=float)) for s in speeds]
+
+        def sweep_new():
+            out = []
+            for s in speeds:
+                a = cl.system_matrix(s * RPM, theta)
+                out.append(block_eigvals(a, closed_loop_basis(cl, a)))
+            return out
+
+        t_old, lam_old = timed(sweep_old, args.repeats)
+        t_new, lam_new = timed(sweep_new, args.repeats)
+        err = max(np.abs(np.sort_complex(a) - np.sort_complex(b)).max() / np.abs(a).max()
+                  for a, b in zip(lam_old, lam_new))
+        print("1. 101-speed eigenvalue sweep (linearise + all eigenvalues)")
+        print(f"   previous (DM -> ndarray, dense eigvals)  {t_old:7.3f} s")
+        print(f"   symmetry blocks                          {t_new:7.3f} s   ({t_old / t_new:.1f}x faster; "
+              f"eigenvalues agree to {err:.1e} relative)")
+
+        grid = speed_grid(0, 5000, 10)
+        sub = grid[::25]
+        t_sub, _ = timed(lambda: [old_speed_metrics(cl, s) for s in sub], 1)
+        t_old_check = t_sub / sub.size * grid.size
+        t0 = time.perf_counter()
+        res = check(cl, grid, Floors())
+        t_check = time.perf_counter() - t0
+        print(f"2. check 0..5000 rpm every 10 rpm ({grid.size} speeds), every floor, exact eddy at every speed (once)")
+        print(f"   previous per-speed evaluation, {sub.size} speeds scaled to {grid.size}  {t_old_check:7.1f} s "
+              f"({t_sub / sub.size * 1e3:.0f} ms a speed, fitted eddy only)")
+        print(f"   now                                      {t_check:7.1f} s   ({t_old_check / t_check:.1f}x faster; "
+              f"{t_check / grid.size * 1e3:.0f} ms a speed; {len(res.shortfalls)} shortfalls)")
+
+        lin = cl.linearize(5000 * RPM)
+        form = modal_form_of(cl, lin)
+        t_ex, ex = timed(lambda: verify(lin, form, plant.eddy_fits, 5000.0), args.repeats)
+        t_form, _ = timed(lambda: modal_form_of(cl, lin), args.repeats)
+        print("3. exact-eddy verification at 5000 rpm")
+        print(f"   count + Newton refinement                {t_ex * 1e3:7.1f} ms  (+ modal form {t_form * 1e3:.1f} ms;"
+              f" max Re fitted {ex.fitted_max_real_part:.4f}, exact {ex.max_real_part:.4f} 1/s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

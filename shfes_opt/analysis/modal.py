@@ -1,0 +1,309 @@
+"""Modal form of a linear system, block-diagonalised by a four-fold rotation symmetry.
+
+A closed loop whose rotor, bearing, housing and controller are invariant under a 90 deg turn about the spin
+axis commutes with the orthogonal operator ``S`` that turns its state (``S^4 = I``, ``S A = A S``). ``S``'s
+eigenspaces (eigenvalues 1, -1, j, -j) are then invariant under ``A``, so in a unitary basis adapted to them
+``A`` is block diagonal: a real block for the axisymmetric motion (axial, ``mu = 1``), a real block for motion
+that no axisymmetric load excites (``mu = -1``), and a complex block for the lateral motion in forward/backward
+(complex) coordinates (``mu = j``), whose conjugate is the ``mu = -j`` block. Every eigenvalue of ``A`` is an
+eigenvalue of one block; the ``mu = -j`` ones are the conjugates of the ``mu = j`` ones, so they are never
+computed. The lateral x/y pairs no longer give repeated eigenvalues, which also keeps the eigenvectors well
+conditioned.
+
+The blocks' eigendecompositions give the transfer function of any input/output pair as a modal sum,
+
+    G(s) = sum_i (C v_i)(w_i^H B) / (s - lambda_i) + D,
+
+cheap at thousands of points; :meth:`ModalTransfer.check` compares it with direct solves of the blocks.
+Without a symmetry (``S = None``) the same code runs on one dense block.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+#: Relative tolerance of the commutation ``S A = A S`` that admits a symmetry.
+SYMMETRY_RTOL = 1e-9
+
+
+@dataclass(frozen=True)
+class SymmetryBasis:
+    """Unitary basis adapted to the eigenspaces of an orthogonal ``S`` with ``S^4 = I``.
+
+    ``blocks`` holds ``(mu, U)`` with ``U`` a sparse ``n x m`` matrix of orthonormal columns spanning the
+    eigenspace of ``mu``; only ``mu`` in (1, -1, 1j) are kept (the ``-1j`` space is the conjugate of ``1j``).
+    Each column has a few nonzeros (an orbit of S), so :meth:`split` gathers rows and columns instead of
+    multiplying sparse matrices.
+    """
+
+    n: int
+    blocks: tuple[tuple[complex, sp.csr_matrix], ...]
+
+    @cached_property
+    def _gather(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per block: (rows, weights), each ``(k, m)``: column c of U is sum_j weights[j, c] e_rows[j, c]."""
+        out = []
+        for _, u in self.blocks:
+            csc = u.tocsc()
+            k = int(np.diff(csc.indptr).max()) if csc.shape[1] else 0
+            rows = np.zeros((k, csc.shape[1]), int)
+            wts = np.zeros((k, csc.shape[1]), csc.dtype)
+            for c in range(csc.shape[1]):
+                lo, hi = csc.indptr[c], csc.indptr[c + 1]
+                rows[:hi - lo, c], wts[:hi - lo, c] = csc.indices[lo:hi], csc.data[lo:hi]
+            out.append((rows, wts))
+        return out
+
+    @classmethod
+    def trivial(cls, n: int) -> "SymmetryBasis":
+        return cls(n, ((1.0, sp.identity(n, format="csr")),))
+
+    @classmethod
+    def from_operator(cls, s_op: np.ndarray, tol: float = 1e-9) -> "SymmetryBasis":
+        """Eigenspaces of ``s_op`` (real orthogonal, ``s_op^4 = I``), found orbit by orbit.
+
+        The coordinates that ``s_op`` mixes form small orbits (connected components of its pattern: a lateral
+        pair of a rotor axis, two housing modes of one degenerate pair); the projector
+        ``P_mu = (1/4) sum_k mu^-k S^k`` is diagonalised on each orbit alone, so the basis stays sparse.
+        """
+        n = s_op.shape[0]
+        if s_op.shape != (n, n) or not np.allclose(np.linalg.matrix_power(s_op, 4), np.eye(n), atol=tol):
+            raise ValueError("SymmetryBasis: the operator is not square with S^4 = I")
+        pattern = sp.csr_matrix(np.abs(s_op) > tol)
+        n_orb, label = connected_components(pattern, directed=False)
+        cols: dict[complex, list[tuple[np.ndarray, np.ndarray]]] = {1.0: [], -1.0: [], 1j: []}
+        powers = [np.eye(n), s_op, s_op @ s_op, s_op @ s_op @ s_op]
+        for k in range(n_orb):
+            idx = np.flatnonzero(label == k)
+            sub = [p[np.ix_(idx, idx)] for p in powers]
+            for mu in cols:
+                proj = sum(mu ** (-m) * sub[m] for m in range(4)) / 4.0   # real for mu = +-1
+                val, vec = np.linalg.eigh(0.5 * (proj + proj.conj().T))
+                cols[mu] += [(idx, v) for v in vec[:, val > 0.5].T]
+        blocks = []
+        for mu, vs in cols.items():
+            if not vs:
+                continue
+            rows = np.concatenate([i for i, _ in vs])
+            cidx = np.concatenate([np.full(i.size, c) for c, (i, _) in enumerate(vs)])
+            data = np.concatenate([v for _, v in vs])
+            dtype = complex if mu == 1j else float
+            u = sp.csr_matrix((data.astype(dtype), (rows, cidx)), shape=(n, len(vs)))
+            u.eliminate_zeros()
+            blocks.append((mu, u))
+        m_total = sum(u.shape[1] * (2 if mu == 1j else 1) for mu, u in blocks)
+        if m_total != n:
+            raise ValueError(f"SymmetryBasis: eigenspaces of S have {m_total} dimensions, not {n}")
+        return cls(n, tuple(blocks))
+
+    def commutes(self, s_op, a: np.ndarray) -> bool:
+        """Whether ``s_op a = a s_op`` row by row to :data:`SYMMETRY_RTOL`, relative to the largest entry of the
+        rows being compared (the loop's rows span 20 decades); ``s_op`` dense or sparse."""
+        diff = np.abs(np.asarray(s_op @ a) - np.asarray(a @ s_op)).max(axis=1)
+        row = np.abs(a).max(axis=1)
+        return bool(np.all(diff <= SYMMETRY_RTOL * (np.asarray(abs(s_op) @ row) + row) + 1e-300))
+
+    def split(self, a: np.ndarray) -> list[np.ndarray]:
+        """The blocks ``U^H A U`` of a matrix that commutes with the symmetry."""
+        out = []
+        for rows, wts in self._gather:
+            au = sum(a[:, r] * w for r, w in zip(rows, wts))                     # A U, (n, m)
+            out.append(sum(w.conj()[:, None] * au[r, :] for r, w in zip(rows, wts)))
+        return out
+
+
+@dataclass(frozen=True)
+class ModalBlock:
+    """Eigendecomposition of one symmetry block: ``A_b = V diag(lam) V^-1``; ``conj`` blocks stand for two."""
+
+    mu: complex
+    U: sp.csr_matrix
+    lam: np.ndarray
+    V: np.ndarray
+    Vinv: np.ndarray
+    A: np.ndarray
+
+    @property
+    def paired(self) -> bool:
+        """True for the ``mu = j`` block, which also stands for its conjugate (``mu = -j``)."""
+        return self.mu == 1j
+
+
+@dataclass(frozen=True)
+class ModalForm:
+    """Eigendecomposition of ``A`` through its symmetry blocks."""
+
+    blocks: tuple[ModalBlock, ...]
+    n: int
+
+    def poles(self) -> np.ndarray:
+        """All ``n`` eigenvalues of ``A`` [1/s], sorted by real part, then imaginary part."""
+        lam = np.concatenate([np.concatenate([b.lam, b.lam.conj()]) if b.paired else b.lam for b in self.blocks])
+        return lam[np.lexsort((lam.imag, lam.real))]
+
+    def mode(self, lam: complex) -> tuple[complex, np.ndarray]:
+        """The block eigenvalue ``mu`` and the right eigenvector (full state) of the eigenvalue nearest ``lam``.
+
+        In the ``mu = j`` block an eigenvalue with positive imaginary part whirls in the positive sense about
+        the symmetry axis (x leads y); its conjugate (from the ``-j`` block) is the same real motion.
+        """
+        best = None
+        for blk in self.blocks:
+            cands = [(blk.lam, False)] + ([(blk.lam.conj(), True)] if blk.paired else [])
+            for lam_b, conj in cands:
+                i = int(np.argmin(np.abs(lam_b - lam)))
+                if best is None or abs(lam_b[i] - lam) < best[0]:
+                    best = (abs(lam_b[i] - lam), blk, i, conj)
+        _, blk, i, conj = best
+        v = np.asarray(blk.U @ blk.V[:, i])
+        return (blk.mu.conjugate() if conj else blk.mu), (v.conj() if conj else v)
+
+    def transfer(self, c: np.ndarray, b: np.ndarray, d: np.ndarray | None = None) -> "ModalTransfer":
+        """The modal data of ``C (sI - A)^-1 B + D``."""
+        cm, bm = [], []
+        for blk in self.blocks:
+            cu = np.asarray((blk.U.T @ c.T).T)                   # C U
+            ub = np.asarray(blk.U.conj().T @ b)                  # U^H B
+            cm.append(cu @ blk.V)
+            bm.append(blk.Vinv @ ub)
+        d = np.zeros((c.shape[0], b.shape[1])) if d is None else np.asarray(d)
+        return ModalTransfer(self, tuple(cm), tuple(bm), d, c, b)
+
+
+def modal_form(a: np.ndarray, basis: SymmetryBasis | None = None) -> ModalForm:
+    """Eigendecomposition of ``a`` block by block of ``basis`` (one dense block without a symmetry)."""
+    basis = SymmetryBasis.trivial(a.shape[0]) if basis is None else basis
+    blocks = []
+    for (mu, u), ab in zip(basis.blocks, basis.split(a)):
+        if ab.shape[0] == 0:
+            continue
+        lam, v = np.linalg.eig(ab)
+        blocks.append(ModalBlock(mu, u, lam, v, np.linalg.inv(v), ab))
+    return ModalForm(tuple(blocks), a.shape[0])
+
+
+def block_eigvals(a: np.ndarray, basis: SymmetryBasis | None = None) -> np.ndarray:
+    """All eigenvalues of ``a`` (unsorted), from its symmetry blocks, without eigenvectors."""
+    basis = SymmetryBasis.trivial(a.shape[0]) if basis is None else basis
+    out = []
+    for (mu, _), ab in zip(basis.blocks, basis.split(a)):
+        lam = np.linalg.eigvals(ab) if ab.size else np.zeros(0, complex)
+        out.append(np.concatenate([lam, lam.conj()]) if mu == 1j else lam)
+    return np.concatenate(out)
+
+
+@dataclass(frozen=True)
+class ModalTransfer:
+    """``G(s) = C (sI - A)^-1 B + D`` as a modal sum over the blocks of a :class:`ModalForm`.
+
+    For the paired (``mu = j``) block the conjugate block adds ``conj(G_b(conj s))`` (C and B are real).
+    """
+
+    form: ModalForm
+    cm: tuple[np.ndarray, ...]
+    bm: tuple[np.ndarray, ...]
+    d: np.ndarray
+    c: np.ndarray
+    b: np.ndarray
+
+    def block(self, k: int, s: np.ndarray) -> np.ndarray:
+        """Contribution of block ``k`` alone (not its conjugate), shape ``(len(s), p, q)``."""
+        s = np.atleast_1d(np.asarray(s, complex))
+        blk = self.form.blocks[k]
+        r = 1.0 / (s[:, None] - blk.lam[None, :])                   # (ns, m)
+        return np.einsum("pm,sm,mq->spq", self.cm[k], r, self.bm[k], optimize=True)
+
+    def __call__(self, s: np.ndarray) -> np.ndarray:
+        """``G(s)`` at complex points ``s``, shape ``(len(s), p, q)``."""
+        s = np.atleast_1d(np.asarray(s, complex))
+        g = np.broadcast_to(self.d, (s.size,) + self.d.shape).astype(complex)
+        for k, blk in enumerate(self.form.blocks):
+            g = g + self.block(k, s)
+            if blk.paired:
+                g = g + self.block(k, s.conj()).conj()
+        return g
+
+    def diagonal(self, s: np.ndarray) -> np.ndarray:
+        """Diagonal of ``G(s)`` (square systems), shape ``(len(s), p)``: cheaper than the whole matrix."""
+        s = np.atleast_1d(np.asarray(s, complex))
+        out = np.broadcast_to(np.diag(self.d), (s.size, self.d.shape[0])).astype(complex)
+        for k, blk in enumerate(self.form.blocks):
+            res = self.cm[k].T * self.bm[k]                          # (m, p): residue of mode i on channel p
+            out = out + (1.0 / (s[:, None] - blk.lam[None, :])) @ res
+            if blk.paired:
+                out = out + ((1.0 / (s.conj()[:, None] - blk.lam[None, :])) @ res).conj()
+        return out
+
+    def check(self, s: np.ndarray) -> float:
+        """Largest relative difference between the modal sum and direct block solves at the points ``s``."""
+        s = np.atleast_1d(np.asarray(s, complex))
+        worst = 0.0
+        for k, blk in enumerate(self.form.blocks):
+            ub = np.asarray(blk.U.conj().T @ self.b)
+            cu = np.asarray((blk.U.T @ self.c.T).T)
+            eye = np.eye(blk.A.shape[0])
+            modal = self.block(k, s)
+            for i, si in enumerate(s):
+                direct = cu @ np.linalg.solve(si * eye - blk.A, ub)
+                scale = max(np.abs(direct).max(), 1e-300)
+                worst = max(worst, float(np.abs(modal[i] - direct).max() / scale))
+        return worst
+
+
+def diagonal_peaks(transfer: ModalTransfer, poles: np.ndarray, *, w_min: float, w_max: float, n: int = 400,
+                   zeta_light: float = 0.3, n_zoom: int = 15, levels: int = 4, keep: float = 0.7) -> list:
+    """Peak of |G_kk(jw)| over ``[w_min, w_max]`` [rad/s] for every diagonal channel k.
+
+    A log grid of ``n`` points finds the broad maxima; every lightly damped pole (damping ratio below
+    ``zeta_light``) is examined at its own frequency, so resonances far narrower than the grid are not missed.
+    The candidates of each channel (its three largest grid maxima, and the lightly damped poles whose value
+    there is at least ``keep`` of the channel's largest sample: a resonance peaks within a few per cent of its
+    value at its own frequency) are zoomed ``levels`` times on ``n_zoom`` points, each level 7 times finer:
+    from a window of 4 |Re lambda| (or one grid cell) to within 8e-4 |Re lambda| of the peak, a relative
+    error of the peak below 1e-6. All channels are evaluated together at each level.
+    """
+    from shfes_opt.analysis.freq import PeakResult
+    w = np.geomspace(w_min, w_max, n)
+    lam = poles[(poles.imag > 0)]
+    zeta = -lam.real / np.abs(lam)
+    light = lam[(zeta < zeta_light) & (lam.imag >= w_min) & (lam.imag <= w_max)]
+    centres = np.concatenate([w, light.imag])
+    mag = np.abs(transfer.diagonal(1j * centres))                      # (points, channels)
+    n_ch = mag.shape[1]
+    cell = np.log(w[1] / w[0])
+    half = np.concatenate([cell * w, np.maximum(4 * np.abs(light.real), 1e-9 * light.imag)])
+    chan, cand = [], []
+    for k in range(n_ch):
+        grid = mag[:n, k]
+        loc = np.flatnonzero(np.r_[grid[0] > grid[1], (grid[1:-1] >= grid[:-2]) & (grid[1:-1] >= grid[2:]),
+                                   grid[-1] > grid[-2]])
+        loc = loc[np.argsort(grid[loc])[::-1][:3]]
+        pole_idx = n + np.flatnonzero(mag[n:, k] >= keep * mag[:, k].max())
+        idx = np.concatenate([loc, pole_idx])
+        chan.append(np.full(idx.size, k))
+        cand.append(idx)
+    chan, cand = np.concatenate(chan), np.concatenate(cand)
+    c, h = centres[cand], half[cand]
+    best, best_w = mag[cand, chan].copy(), c.copy()
+    rows = np.arange(cand.size)
+    offsets = np.linspace(-1.0, 1.0, n_zoom)
+    for _ in range(levels):
+        pts = np.clip(c[:, None] + h[:, None] * offsets[None, :], w_min, w_max)
+        vals = np.abs(transfer.diagonal(1j * pts.ravel())).reshape(pts.shape + (n_ch,))[rows, :, chan]
+        j = np.argmax(vals, axis=1)
+        c, v = pts[rows, j], vals[rows, j]
+        better = v > best
+        best[better], best_w[better] = v[better], c[better]
+        h = h * 2.0 / (n_zoom - 1)
+    results = []
+    for k in range(n_ch):
+        sel = np.flatnonzero(chan == k)
+        i = sel[np.argmax(best[sel])]
+        pk, wk = float(best[i]), float(best_w[i])
+        results.append(PeakResult(k, pk, 20 * np.log10(pk), wk, wk / (2 * np.pi)))
+    return results

@@ -1,0 +1,252 @@
+"""Stability verdicts on the exact (unfitted) eddy-current response.
+
+The plant carries the eddy currents as a rational fit F_fit of a non-rational response F (fractional or
+diffusion, :mod:`shfes_opt.components.eddy`). The exact closed loop is the fitted one with the difference
+closed around it: the effective current of Eq. (5) is ``F i = F_fit i + dF i`` with ``dF = F - F_fit`` per
+axis, so with ``H(s)`` the fitted loop's transfer from the perturbation ``d_eddy`` to the coil current,
+
+    det(exact characteristic) / det(fitted characteristic) = chi(s) = det(I - dF(s) H(s)).
+
+``chi`` is analytic in the closed right half plane except at the fitted loop's unstable poles (the fractional
+response's branch cut lies on the negative real axis; the slab response is entire), ``chi(0) = 1`` (both
+responses have unit DC gain) and ``chi -> 1`` as ``|s| -> inf`` (H is strictly proper). By the argument
+principle along the imaginary axis,
+
+    exact unstable roots = fitted unstable roots - (change of arg chi(j w), w from -inf to inf) / (2 pi),
+
+a count that needs no root to be found, and no open-loop poles on the imaginary axis (the gyroscopic rotor's)
+enter it: the reference is the fitted closed loop, whose poles are known. The rotation symmetry splits chi
+into one factor per symmetry block (axial, lateral forward/backward), each counted on its own.
+
+Then every fitted root below a frequency bound is refined by Newton's method on the exact characteristic
+equation. Near a simple fitted root lambda with residue c b^T of H (matrix determinant lemma),
+
+    s - lambda - b^T (I - dF(s) H'(s))^-1 dF(s) c = 0,       H' = H - c b^T / (s - lambda),
+
+started at lambda and solved to machine precision; a root that the eddy channel cannot see (c b^T = 0)
+is its own exact root. Real roots on the fractional model's branch cut (the fit's stand-ins for the cut)
+have no exact counterpart and are left out; the count above covers them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from shfes_opt.analysis.modal import ModalForm, ModalTransfer
+from shfes_opt.closedloop import LinearClosedLoop
+from shfes_opt.components.bearing import AXIS_GROUPS
+from shfes_opt.components.eddy import EddyFit
+
+#: Phase step [rad] between neighbouring samples of chi below which the count trusts the principal value.
+MAX_PHASE_STEP = 0.5
+NEWTON_TOL = 1e-11
+NEWTON_MAX_IT = 15
+#: Roots damped more than this are not refined: no floor binds there, and the nearly real ones are the fit's
+#: stand-ins for the fractional model's branch cut (Newton walks them onto the cut).
+REFINE_MAX_DAMPING = 0.9
+
+
+class EddyDifference:
+    """dF(s) = F(s) - F_fit(s) per axis, from the fits' pole-residue data and the exact model's parameters."""
+
+    def __init__(self, fits: dict[str, EddyFit]):
+        self._groups = sorted(fits)
+        self._axis = np.array([self._groups.index(g) for g in AXIS_GROUPS])
+        self._data = []
+        for g in self._groups:
+            fit = fits[g]
+            if fit.order:
+                lam, v = np.linalg.eig(fit.A)
+                res = (fit.C @ v)[0] * np.linalg.solve(v, fit.B)[:, 0]
+            else:
+                lam, res = np.zeros(0, complex), np.zeros(0, complex)
+            self._data.append((fit.kind, fit.params.model_parameters(), lam, res, float(fit.D[0, 0])))
+
+    @property
+    def trivial(self) -> bool:
+        return all(kind == "none" for kind, *_ in self._data)
+
+    def __call__(self, s: np.ndarray) -> np.ndarray:
+        """dF at complex points ``s``, shape ``(len(s), 5)``."""
+        s = np.atleast_1d(np.asarray(s, complex))
+        cols = [exact_response(kind, par, s) - ((res / (s[:, None] - lam)).sum(axis=1) + d)
+                for kind, par, lam, res, d in self._data]
+        return np.stack(cols, axis=1)[:, self._axis]
+
+
+def exact_response(kind: str, par: dict, s: np.ndarray) -> np.ndarray:
+    """The non-rational eddy response F(s) of ``kind`` with calibrated parameters ``par`` at complex ``s``
+    [1/s] (principal branches): see :func:`shfes_opt.components.eddy.target_response` on the axis."""
+    s = np.asarray(s, complex)
+    if kind == "none":
+        return np.ones_like(s)
+    if kind == "fractional":
+        return 1.0 / (1.0 + (s / (2 * np.pi * par["fc_hz"])) ** par["alpha"])
+    z = np.sqrt(s * par["tau_s"])
+    small = np.abs(z) < 1e-3
+    out = np.empty_like(z)
+    z2 = z[small] ** 2
+    out[small] = 1.0 - z2 / 3.0 + 2.0 * z2**2 / 15.0
+    out[~small] = np.tanh(z[~small]) / z[~small]
+    return out
+
+
+@dataclass(frozen=True)
+class ExactEddyResult:
+    """Exact-eddy verdict at one speed.
+
+    ``unstable_count`` comes from the argument principle (all frequencies); ``max_real_part`` is the largest
+    real part of the refined roots below ``f_cap_hz`` and of the fitted roots above it (left as fitted).
+    """
+
+    speed_rpm: float
+    unstable_count: int
+    max_real_part: float
+    fitted_unstable_count: int
+    fitted_max_real_part: float
+    roots: np.ndarray
+    fitted_roots: np.ndarray
+    n_unrefined: int
+    f_cap_hz: float
+
+    @property
+    def agrees(self) -> bool:
+        """Whether fitted and exact responses give the same stability verdict."""
+        return (self.unstable_count > 0) == (self.fitted_unstable_count > 0)
+
+    @property
+    def consistent(self) -> bool:
+        """Whether the root count and the refined roots tell the same story."""
+        return (self.unstable_count > 0) == (self.max_real_part >= 0)
+
+    def to_json(self) -> dict:
+        return {"exact_eddy_max_real_part": float(self.max_real_part),
+                "exact_eddy_unstable_count": int(self.unstable_count),
+                "fitted_max_real_part": float(self.fitted_max_real_part),
+                "fitted_unstable_count": int(self.fitted_unstable_count),
+                "exact_eddy_agrees": self.agrees, "exact_eddy_refined_below_hz": self.f_cap_hz,
+                "exact_eddy_unrefined_roots": int(self.n_unrefined)}
+
+
+class _Block:
+    """The eddy channel of one symmetry block: H_b(s) (d_eddy -> i_coil) and dF(s) on the five axes."""
+
+    def __init__(self, tr: ModalTransfer, k: int, delta_f: EddyDifference):
+        self.lam = tr.form.blocks[k].lam
+        self.cm, self.bm = tr.cm[k], tr.bm[k]                 # (5, m), (m, 5)
+        self.paired = tr.form.blocks[k].paired
+        self.delta_f = delta_f
+        self.weight = np.linalg.norm(self.cm, axis=0) * np.linalg.norm(self.bm, axis=1)
+        # The block's channels: an orthonormal basis E of the range of its output map (2 complex lateral
+        # channels, tilt and radial, in the j block; the axial one in the axisymmetric block). Where dF maps
+        # that range into itself (the symmetry makes it so), det(I - dF H) = det(I_r - E^H dF E X R Y) with
+        # X = E^H C, Y = B E (Sylvester): r x r instead of 5 x 5.
+        u, sv, _ = np.linalg.svd(self.cm, full_matrices=False)
+        r = int(np.sum(sv > 1e-10 * max(float(sv.max()), 1e-300))) if sv.size else 0
+        e = u[:, :r]
+        probe = self.delta_f(np.array([1j]))[0] + 0.5                        # any diagonal with distinct groups
+        if 0 < r < 5 and np.abs(probe[:, None] * e - e @ (e.conj().T @ (probe[:, None] * e))).max() > 1e-9:
+            e, r = np.eye(5, dtype=complex), 5                               # not invariant: the full 5 x 5
+        self._e, self._x, self._y = e, e.conj().T @ self.cm, self.bm @ e
+
+    def chi(self, s: np.ndarray) -> np.ndarray:
+        """det(I - dF(s) H_b(s)) at complex points ``s``."""
+        s = np.atleast_1d(s)
+        h = np.einsum("pm,sm,mq->spq", self._x, 1.0 / (s[:, None] - self.lam[None, :]), self._y, optimize=True)
+        dfe = np.einsum("pi,sp,pj->sij", self._e.conj(), self.delta_f(s), self._e)
+        return np.linalg.det(np.eye(self._e.shape[1])[None] - dfe @ h)
+
+    def _residual(self, s: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """s - lambda_i - b_i^T (I - dF H'_i)^-1 dF c_i for the roots ``idx`` at their points ``s``."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = 1.0 / (s[:, None] - self.lam[None, :])
+        r[np.arange(idx.size), idx] = 0.0                        # H'_i: H without root i's own term
+        h = np.einsum("pm,sm,mq->spq", self.cm, r, self.bm, optimize=True)
+        df = self.delta_f(s)
+        m = np.eye(5)[None] - df[:, :, None] * h
+        y = np.linalg.solve(m, (df * self.cm[:, idx].T)[:, :, None])[:, :, 0]
+        return s - self.lam[idx] - np.einsum("kp,kp->k", self.bm[idx, :], y)
+
+    def refine(self, idx: np.ndarray) -> np.ndarray:
+        """Exact roots near the fitted roots ``idx`` by Newton's method, all at once (NaN where it fails)."""
+        s = self.lam[idx].astype(complex)
+        scale = np.maximum(np.abs(s), 1.0)
+        todo = np.ones(idx.size, bool)
+        for _ in range(NEWTON_MAX_IT):
+            if not todo.any():
+                break
+            k, sk, hk = idx[todo], s[todo], 1e-7 * scale[todo]
+            r = self._residual(sk, k)
+            dr = (self._residual(sk + hk, k) - self._residual(sk - hk, k)) / (2 * hk)
+            step = r / dr
+            s[todo] = sk - step
+            done = np.abs(step) < NEWTON_TOL * scale[todo]
+            todo[np.flatnonzero(todo)[done]] = False
+        s[todo | ~np.isfinite(s)] = np.nan
+        return s
+
+
+def _winding(block: _Block, w_max: float, symmetric: bool) -> float:
+    """Change of arg chi(jw) / (2 pi) over w in (-w_max, w_max), refined until every step is small."""
+    lam = block.lam
+    ww = lam[np.isfinite(lam)]
+    w_lo = max(float(np.abs(ww).min()) * 1e-3, 1e-6)
+    base = np.geomspace(w_lo, w_max, 600)
+    # dense points around each lightly damped pole: chi varies on the scale |Re lambda| there
+    sharp = np.abs(lam.real) < 0.05 * np.abs(lam.imag)
+    near = np.abs(lam.imag[sharp])[:, None] + np.abs(lam.real[sharp])[:, None] * np.linspace(-6, 6, 13)[None, :]
+    pos = np.unique(np.concatenate([[0.0], base, near.ravel()[near.ravel() > 0]]))
+    w = pos if symmetric else np.unique(np.concatenate([-pos[::-1], pos]))
+    val = block.chi(1j * w)
+    for _ in range(40):
+        step = np.angle(val[1:] / val[:-1])
+        bad = np.flatnonzero(np.abs(step) > MAX_PHASE_STEP)
+        if bad.size == 0:
+            break
+        mid = 0.5 * (w[bad] + w[bad + 1])
+        w = np.insert(w, bad + 1, mid)
+        val = np.insert(val, bad + 1, block.chi(1j * mid))
+    else:
+        raise RuntimeError("exact-eddy count: the phase of chi(jw) could not be resolved")
+    turns = np.angle(val[1:] / val[:-1]).sum() / (2 * np.pi)
+    return 2 * turns if symmetric else turns
+
+
+def verify(lin: LinearClosedLoop, form: ModalForm, fits: dict[str, EddyFit], speed_rpm: float,
+           f_cap_hz: float = 1000.0) -> ExactEddyResult:
+    """Exact-eddy root count and refined roots of a linear closed loop (see the module docstring)."""
+    delta_f = EddyDifference(fits)
+    tr = form.transfer(lin.C["i_coil"], lin.B[:, lin.input_slice("d_eddy")])
+    fitted = form.poles()
+    w_max = 1e3 * max(float(np.abs(fitted).max()), 1.0)
+    count, roots, n_unrefined = 0.0, [], 0
+    for k, blk in enumerate(form.blocks):
+        b = _Block(tr, k, delta_f)
+        mult = 2 if blk.paired else 1
+        lam = blk.lam
+        visible = b.weight > 1e-12 * max(float(b.weight.max()), 1e-300)
+        if delta_f.trivial or not visible.any():
+            count += mult * int(np.sum(lam.real > 0))
+            exact = lam
+        else:
+            count += mult * (int(np.sum(lam.real > 0)) - _winding(b, w_max, symmetric=not blk.paired))
+            real = np.abs(lam.imag) <= 1e-9 * np.abs(lam)
+            refine = visible & (np.abs(lam) <= 2 * np.pi * f_cap_hz) & (blk.paired | (lam.imag >= 0) | real)
+            cut = refine & (-lam.real > REFINE_MAX_DAMPING * np.abs(lam))   # near the branch cut, heavily damped
+            refine &= ~cut
+            new = b.refine(np.flatnonzero(refine))
+            n_unrefined += int(cut.sum() + np.isnan(new).sum())
+            keep = ~refine & ~cut & (blk.paired | (lam.imag >= 0) | real)   # unseen or above the cap: as fitted
+            exact = np.concatenate([lam[keep], new[np.isfinite(new)]])
+            if not blk.paired:                                     # restore the conjugates of the upper half
+                exact = np.concatenate([exact, exact[exact.imag > 1e-9 * np.abs(exact)].conj()])
+        roots.append(np.concatenate([exact, exact.conj()]) if blk.paired else exact)
+    roots = np.concatenate(roots)
+    n_count = int(round(count))
+    if abs(count - n_count) > 1e-6:
+        raise RuntimeError(f"exact-eddy count: non-integer winding {count}")
+    return ExactEddyResult(float(speed_rpm), n_count, float(roots.real.max()), int(np.sum(fitted.real > 0)),
+                           float(fitted.real.max()), roots[np.lexsort((roots.imag, roots.real))], fitted,
+                           n_unrefined, float(f_cap_hz))

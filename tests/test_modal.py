@@ -1,0 +1,111 @@
+"""The quarter-turn symmetry split and the modal form: the symmetry is a property of the assembled physics (the
+plant is never symmetrised), the split blocks give the dense eigenvalues, the modal sums give python-control's
+frequency response, and the refined sensitivity peak is the top of a fine dense scan."""
+
+from __future__ import annotations
+
+import control
+import numpy as np
+import pytest
+from scipy.optimize import linear_sum_assignment
+
+from shfes_opt.analysis.closed import modal_form_of
+from shfes_opt.analysis.modal import SymmetryBasis, block_eigvals, diagonal_peaks
+from shfes_opt.model import RPM
+from shfes_opt.symmetry import closed_loop_basis, describe_mode, rotation_operator
+
+SPEEDS_RPM = (0.0, 1234.0, 5000.0)
+
+
+def _match(a: np.ndarray, b: np.ndarray) -> float:
+    """Largest relative distance between two eigenvalue sets under the best one-to-one matching."""
+    d = np.abs(a[:, None] - b[None, :])
+    r, c = linear_sum_assignment(d)
+    return float((d[r, c] / np.maximum(np.abs(a[r]), 1.0)).max())
+
+
+@pytest.mark.parametrize("which", ["siso", "mimo"])
+def test_quarter_turn_commutes_with_the_loop_at_every_speed(which, request):
+    cl = request.getfixturevalue(f"cl_{which}")
+    s = rotation_operator(cl)
+    np.testing.assert_allclose(s @ s.T, np.eye(s.shape[0]), atol=1e-12)            # orthogonal
+    np.testing.assert_allclose(np.linalg.matrix_power(s, 4), np.eye(s.shape[0]), atol=1e-12)
+    for rpm in SPEEDS_RPM:
+        a = cl.linearize(rpm * RPM).A
+        row = np.abs(a).max(axis=1)                                      # row by row: A spans 20 decades
+        # 7e-12: the reduced housing basis is symmetric to the round-off of its degenerate mode pairs
+        assert np.all(np.abs(s @ a - a @ s).max(axis=1) <= 1e-10 * (np.abs(s) @ row + row))
+    # a loop whose x and y differ has no quarter-turn symmetry: the split is refused, not forced
+    a = cl.linearize(5000 * RPM).A.copy()
+    q = cl.plant.layout["rotor_v"]
+    a[q.start + 2, q.start + 2] -= 1e-6 * np.abs(a[q.start + 2]).max()         # damp x only, slightly
+    assert closed_loop_basis(cl, a) is None
+
+
+def test_blocks_give_the_dense_eigenvalues(cl_mimo):
+    for rpm in SPEEDS_RPM:
+        lin = cl_mimo.linearize(rpm * RPM)
+        basis = closed_loop_basis(cl_mimo, lin.A)
+        assert basis is not None and sum(u.shape[1] * (2 if mu == 1j else 1) for mu, u in basis.blocks) == lin.A.shape[0]
+        dense = np.linalg.eigvals(lin.A)
+        assert _match(dense, block_eigvals(lin.A, basis)) < 1e-9
+        assert _match(dense, modal_form_of(cl_mimo, lin).poles()) < 1e-9
+
+
+def test_basis_is_unitary(cl_siso):
+    basis = SymmetryBasis.from_operator(rotation_operator(cl_siso))
+    u = np.hstack([b.toarray() for _, b in basis.blocks] + [basis.blocks[-1][1].toarray().conj()])
+    np.testing.assert_allclose(u.conj().T @ u, np.eye(u.shape[0]), atol=1e-12)
+
+
+def test_modal_transfer_against_python_control(cl_mimo):
+    lin = cl_mimo.linearize(5000 * RPM)
+    d = lin.input_slice("d_in")
+    tr = modal_form_of(cl_mimo, lin).transfer(lin.C["e"], lin.B[:, d], lin.D["e"][:, d])
+    w = 2 * np.pi * np.array([0.3, 1.0, 12.0, 96.0, 167.0, 420.0, 2500.0])
+    ref = control.frequency_response(control.ss(lin.A, lin.B[:, d], lin.C["e"], lin.D["e"][:, d]), w).complex
+    full = tr(1j * w)                                                   # (freq, out, in)
+    np.testing.assert_allclose(full, np.moveaxis(ref, -1, 0), rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(tr.diagonal(1j * w), np.einsum("skk->sk", full), rtol=1e-12, atol=1e-14)
+    assert tr.check(1j * w) < 1e-8                                      # modal sum against direct block solves
+
+
+def test_peaks_are_the_top_of_a_fine_dense_scan(cl_siso):
+    """Every channel's peak against a dense solve on 4001 points around it, at 2000 rpm (the SISO loop with
+    its notches is stable there)."""
+    lin = cl_siso.linearize(2000 * RPM)
+    d = lin.input_slice("d_in")
+    form = modal_form_of(cl_siso, lin)
+    assert form.poles().real.max() < 0
+    tr = form.transfer(lin.C["e"], lin.B[:, d], lin.D["e"][:, d])
+    peaks = diagonal_peaks(tr, form.poles(), w_min=2 * np.pi * 0.1, w_max=2 * np.pi * 5000, n=400)
+    eye = np.eye(lin.A.shape[0])
+    for p in (peaks[0], peaks[2], peaks[4]):                   # tilt, radial, axial (y mirrors x)
+        k = p.channel
+        w = p.w_peak_rad_per_s * np.linspace(0.997, 1.003, 301)
+        dense = np.array([abs((lin.C["e"][k] @ np.linalg.solve(1j * wi * eye - lin.A, lin.B[:, d][:, k]))
+                              + lin.D["e"][k, d][k]) for wi in w])
+        assert p.peak_abs == pytest.approx(dense.max(), rel=5e-5)
+        assert p.peak_abs >= dense.max() * (1 - 1e-6)
+        assert p.peak_abs > 1.0                 # Bode: a stable loop around an unstable plant peaks above 1
+
+
+def test_describe_mode_reads_the_whirl_from_the_eigenvector(cl_mimo, model):
+    """Forward/backward from the symmetry block against the eigenvector's theta_y/theta_x = -j (forward) or
+    +j (backward) of a dense eigendecomposition; the nutation is near w Ip/It."""
+    w = 5000 * RPM
+    lin = cl_mimo.linearize(w)
+    form = modal_form_of(cl_mimo, lin)
+    lam, vec = np.linalg.eig(lin.A)
+    q = cl_mimo.plant.layout["rotor_q"]
+    ratio = model.rotor.polar_inertia_kg_m2 / model.rotor.transverse_inertia_kg_m2
+    nut = np.argmin(np.abs(lam - 1j * ratio * w) - 1e9 * (lam.imag > 0))
+    prec = np.argmin(np.abs(lam.imag - 2 * np.pi * 0.96) + 1e9 * (lam.imag < 0))
+    for k in (nut, prec):
+        kind, where = describe_mode(cl_mimo, form, lam[k])
+        sense = "forward" if abs(vec[q][1, k] / vec[q][0, k] + 1j) < 0.05 else "backward"
+        assert abs(vec[q][1, k] / vec[q][0, k] - (-1j if sense == "forward" else 1j)) < 0.05
+        assert kind == f"tilt {sense} whirl"
+        assert float(where.split()[0]) == pytest.approx(abs(lam[k].imag) / (2 * np.pi), rel=1e-3)
+    assert describe_mode(cl_mimo, form, lam[nut])[0] == "tilt forward whirl"
+    assert describe_mode(cl_mimo, form, lam[prec])[0] == "tilt backward whirl"
