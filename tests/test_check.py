@@ -1,5 +1,6 @@
-"""shfes-check: refuses the SISO baseline over 2500-5000 rpm, naming exactly the speeds where it is unstable
-(against an independent bisection of the stability boundary), and passes what the MIMO baseline claims."""
+"""shfes-check: refuses the SISO baseline (the paper's SISO case, with its runout notches) over 2500-5000 rpm,
+naming the nutation and exactly the speeds where it is unstable (against an independent bisection of the
+stability boundary), with the fitted and the exact eddy response, and passes what the MIMO baseline claims."""
 
 from __future__ import annotations
 
@@ -32,15 +33,28 @@ def test_speed_grid_is_dense_and_inclusive():
     assert speed_grid(0, 95, 10).size == 11
 
 
-def test_check_fails_siso_at_the_unstable_speeds(cl_siso, capsys):
-    boundary = _boundary_rpm(cl_siso, 3000.0, 5000.0)          # 4010.3 rpm
+def test_check_fails_siso_naming_the_nutation(capsys):
     status = check_main([str(TUNING / "baseline-siso.toml"), "--from", "2500", "--to", "5000"])
     out = capsys.readouterr().out
     assert status == 1 and "FAIL" in out
-    row = next(line for line in out.splitlines() if line.startswith("stability"))
+    for model in ("fitted eddy", "exact eddy"):
+        row = next(line for line in out.splitlines() if line.startswith(f"stability ({model})"))
+        assert "tilt forward whirl" in row and "2500-5000" in row
+        assert float(re.search(r"at ([\d.]+) Hz", row).group(1)) == pytest.approx(165.3, abs=0.5)
+
+
+def test_check_finds_the_nutation_boundary(cl_siso, capsys):
+    """Below the operating range the 2x notch is parked under the nutation: the loop turns unstable where the
+    nutation reaches it. The check's first failing speed is the first grid speed above the bisected boundary."""
+    boundary = _boundary_rpm(cl_siso, 2000.0, 2500.0)
+    status = check_main([str(TUNING / "baseline-siso.toml"), "--from", "2000", "--to", "2500",
+                         "--min-damping", "0", "--zone", "D", "--headroom", "0.99"])
+    out = capsys.readouterr().out
+    assert status == 1
+    row = next(line for line in out.splitlines() if line.startswith("stability (exact eddy)"))
     lo, hi = (float(v) for v in re.search(r"(\d+)-(\d+)", row).groups())
-    grid = speed_grid(2500, 5000, 10)
-    assert lo == grid[grid > boundary][0] and hi == 5000.0
+    grid = speed_grid(2000, 2500, 10)
+    assert lo == grid[grid > boundary][0] and hi == 2500.0
 
 
 def test_check_floors_are_applied(cl_mimo):

@@ -1,4 +1,5 @@
-"""The closed loop: the paper's central result (SISO loses the tilt motion at 5000 rpm, MIMO holds it), the
+"""The closed loop: the paper's central result (the SISO case with its runout notches loses the nutation,
+MIMO without notches holds it), the
 cross-feedback sign against the gyroscopic convention, sensitivity against python-control, the harmonic
 response against a time-domain run, and the CLI and check."""
 
@@ -28,26 +29,30 @@ def _max_re(cl, w, theta=None):
 
 
 def test_siso_unstable_at_5000_stable_at_standstill(cl_siso):
-    assert _max_re(cl_siso, 0.0) < -1.0
-    assert _max_re(cl_siso, W5000) > 1e-3          # a true instability, not round-off
+    # the rightmost fitted pole at standstill is the eddy fit's slowest pole (-0.53 1/s), a stand-in for the
+    # fractional response's branch cut (see test_exact_eddy.py)
+    assert _max_re(cl_siso, 0.0) < -0.1
+    assert _max_re(cl_siso, W5000) > 1.0           # a true instability (2.57 1/s), not round-off
 
 
 def test_mimo_stable_at_5000_and_standstill(cl_mimo):
-    assert _max_re(cl_mimo, 0.0) < -1.0
-    assert _max_re(cl_mimo, W5000) < -1.0
+    assert _max_re(cl_mimo, 0.0) < -0.1
+    assert _max_re(cl_mimo, W5000) < -0.1
 
 
-def test_siso_loses_the_backward_tilt_whirl(cl_siso):
-    """The unstable pole at 5000 rpm is the slow backward (precession) tilt whirl, near k/(Ip w)."""
+def test_siso_loses_the_nutation(cl_siso, model):
+    """With the 2x tilt notch the unstable pole at 5000 rpm is the nutation: a forward tilt whirl near
+    w Ip/It (164.8 Hz), which the notch at 2w (166.7 Hz) strips of phase (the paper's Sec. 5.2 failure)."""
     lin = cl_siso.linearize(W5000)
     lam, vec = np.linalg.eig(lin.A)
     k = np.argmax(lam.real - 1e3 * (lam.imag <= 0))          # the unstable one with Im > 0
-    assert lam[k].real > 0 and 0.1 < lam[k].imag < 20.0
+    ratio = model.rotor.polar_inertia_kg_m2 / model.rotor.transverse_inertia_kg_m2
+    assert lam[k].real > 1.0 and lam[k].imag == pytest.approx(ratio * W5000, rel=0.01)
     q = cl_siso.plant.layout["rotor_q"]
     tx, ty = vec[q][0, k], vec[q][1, k]
     r = cl_siso.plant.model.sensor.probe_radius_m              # tilt as rim displacement, to compare with x, y, z
     assert abs(tx) * r > 10 * np.abs(vec[q][2:, k]).max()
-    assert abs(ty / tx - 1j) < 0.05                          # theta_y/theta_x = +j: backward (forward is -j)
+    assert abs(ty / tx + 1j) < 0.05                          # theta_y/theta_x = -j: forward (backward is +j)
 
 
 def test_cross_feedback_sign_follows_the_gyroscopic_convention(plant, mimo, cl_mimo):
@@ -84,7 +89,7 @@ def test_harmonic_response_matches_time_domain(cl_mimo):
     h = harmonic_response(cl_mimo, lin)
     # time domain: only the 1x axial runout (z = amp sin(w t)); the axial loop settles within a second
     t = np.arange(0.0, 1.5, 2e-5)
-    u = np.zeros((t.size, 15))
+    u = np.zeros((t.size, lin.B.shape[1]))
     u[:, lin.input_slice("runout").start + 4] = amp * np.sin(W5000 * t)
     c = np.vstack([lin.C["v_amp"], lin.C["i_coil"]])
     d = np.vstack([lin.D["v_amp"], lin.D["i_coil"]])
