@@ -10,7 +10,9 @@ Figures (default model, MIMO baseline, BLAS pinned to one thread by threadpoolct
    damping, ISO zone, amplifier headroom. Baseline: the previous per-speed evaluation (dense eigvals,
    Schur-based ``sensitivity_peaks`` on 400 frequencies with scalar refinement, dense harmonic solves, no
    exact-eddy verification), timed on 21 of the 501 speeds and scaled to 501 (it would take minutes).
-3. the exact-eddy verification at 5000 rpm (argument-principle count and Newton refinement).
+3. the exact-eddy verification at 5000 rpm (argument-principle count and Newton refinement);
+4. the diagonal sensitivity (5 axes, 2000 frequencies, 5000 rpm) as modal sums over the symmetry blocks,
+   against the previous ``FrequencyEvaluator`` (one dense eigendecomposition) and a dense solve per frequency.
 
     python benchmarks/bench_check.py [--repeats 5]
 """
@@ -20,6 +22,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from timing import timed  # noqa: E402
 
 from shfes_opt.analysis.closed import SENS_BAND_HZ, harmonic_response, modal_form_of  # noqa: E402
-from shfes_opt.analysis.freq import sensitivity_peaks  # noqa: E402
+from shfes_opt.analysis.freq import FrequencyEvaluator, sensitivity_peaks  # noqa: E402
 from shfes_opt.analysis.modal import block_eigvals  # noqa: E402
 from shfes_opt.check import Floors, check, speed_grid  # noqa: E402
 from shfes_opt.closedloop import build_closed_loop  # noqa: E402
@@ -52,17 +55,21 @@ def old_speed_metrics(cl, rpm: float) -> None:
     if lam.real.max() >= 0:
         return
     d = lin.input_slice("d_in")
-    sensitivity_peaks(lin.A, lin.B[:, d], lin.C["e"], lin.D["e"][:, d], w_min=2 * np.pi * SENS_BAND_HZ[0],
-                      w_max=2 * np.pi * SENS_BAND_HZ[1], n=400)
+    with warnings.catch_warnings():      # its Schur route's 1e-6-level self-check warnings, as the old code did
+        warnings.simplefilter("ignore", RuntimeWarning)
+        sensitivity_peaks(lin.A, lin.B[:, d], lin.C["e"], lin.D["e"][:, d], w_min=2 * np.pi * SENS_BAND_HZ[0],
+                          w_max=2 * np.pi * SENS_BAND_HZ[1], n=400)
     harmonic_response(cl, lin)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--eddy-order", type=int, help="force the eddy fit order (6 gives the 240-state loop)")
     args = ap.parse_args(argv)
     with single_blas_thread():
-        plant = build_plant(load_model())
+        model = load_model()
+        plant = build_plant(model if args.eddy_order is None else model.with_eddy_order(args.eddy_order))
         cl = build_closed_loop(plant, load_controller(ROOT / "tuning" / "baseline-mimo.toml"))
         theta = cl.controller.pack()
         print(f"closed loop: {cl.n} states; medians of {args.repeats} runs unless said")
@@ -107,6 +114,20 @@ def main(argv: list[str] | None = None) -> int:
         print("3. exact-eddy verification at 5000 rpm")
         print(f"   count + Newton refinement                {t_ex * 1e3:7.1f} ms  (+ modal form {t_form * 1e3:.1f} ms;"
               f" max Re fitted {ex.fitted_max_real_part:.4f}, exact {ex.max_real_part:.4f} 1/s)")
+        d = lin.input_slice("d_in")
+        a, b, c, dd = lin.A, lin.B[:, d], lin.C["e"], lin.D["e"][:, d]
+        w = 2 * np.pi * np.logspace(-1, np.log10(5000), 2000)
+        t_modal, h_modal = timed(lambda: modal_form_of(cl, lin).transfer(c, b, dd).diagonal(1j * w), args.repeats)
+        t_fe, _ = timed(lambda: FrequencyEvaluator(a, b, c, dd).diagonal(w), args.repeats)
+        t0 = time.perf_counter()
+        eye = np.eye(a.shape[0])
+        h_dense = np.array([np.diag(c @ np.linalg.solve(1j * wk * eye - a, b) + dd) for wk in w])
+        t_dense = time.perf_counter() - t0
+        err = np.abs(h_modal - h_dense).max() / np.abs(h_dense).max()
+        print("4. diagonal sensitivity, 5 axes x 2000 frequencies at 5000 rpm")
+        print(f"   modal sums (incl. the modal form)        {t_modal * 1e3:7.1f} ms  (max rel. diff. to dense {err:.1e})")
+        print(f"   previous FrequencyEvaluator              {t_fe * 1e3:7.1f} ms  ({t_fe / t_modal:.0f}x slower)")
+        print(f"   dense solve per frequency, once          {t_dense * 1e3:7.1f} ms  ({t_dense / t_modal:.0f}x slower)")
     return 0
 
 

@@ -1,5 +1,6 @@
 """Verdicts on the exact (unfitted) eddy response: a closed-form case solved independently, the argument-principle
-count against fits of order 16, and the baselines' verdicts unchanged from fit order 6 to 12."""
+count against fits of order 16, the baselines' verdicts unchanged from fit order 6 to 12 and with the full
+(unreduced) housing."""
 
 from __future__ import annotations
 
@@ -134,3 +135,13 @@ def test_mimo_baseline_exact_and_fitted_agree(cl_mimo):
     lin = cl_mimo.linearize(W5000)
     res = verify(lin, modal_form_of(cl_mimo, lin), cl_mimo.plant.eddy_fits, 5000.0)
     assert res.unstable_count == 0 and res.agrees and res.consistent and res.max_real_part < -1.0
+
+
+def test_verdicts_survive_the_full_housing(model, plant, siso, mimo):
+    """The reduction cutoff: the full 144-DOF housing (392 states with the SISO case) against the reduced one,
+    exact eddy response: the same unstable nutation for SISO, the same stable MIMO loop, to 1e-4 1/s."""
+    full = build_plant(model.with_options(housing="full"))
+    for ctrl, rpm in ((siso, 2500.0), (siso, 5000.0), (mimo, 5000.0)):
+        a = speed_metrics(build_closed_loop(full, ctrl), rpm, exact=True, steady=False).exact
+        b = speed_metrics(build_closed_loop(plant, ctrl), rpm, exact=True, steady=False).exact
+        assert a.unstable_count == b.unstable_count and abs(a.max_real_part - b.max_real_part) < 1e-4
