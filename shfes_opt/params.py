@@ -94,6 +94,10 @@ class Section:
     def has(self, key: str) -> bool:
         return key in self._data
 
+    def keys(self) -> list[str]:
+        """The table's keys as written."""
+        return list(self._data)
+
     def raw(self, key: str) -> Any:
         """The value under ``key`` as written (no provenance), recorded as read; a missing key is an error."""
         if key not in self._data:

@@ -45,6 +45,11 @@ class SymmetryBasis:
     blocks: tuple[tuple[complex, sp.csr_matrix], ...]
 
     @cached_property
+    def dense(self) -> list[np.ndarray]:
+        """Each block's U as a dense array."""
+        return [u.toarray() for _, u in self.blocks]
+
+    @cached_property
     def _gather(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """Per block: (rows, weights), each ``(k, m)``: column c of U is sum_j weights[j, c] e_rows[j, c]."""
         out = []
@@ -127,6 +132,7 @@ class ModalBlock:
     V: np.ndarray
     Vinv: np.ndarray
     A: np.ndarray
+    Ud: np.ndarray          # U as a dense array (small products are cheaper dense than sparse)
 
     @property
     def paired(self) -> bool:
@@ -179,11 +185,11 @@ def modal_form(a: np.ndarray, basis: SymmetryBasis | None = None) -> ModalForm:
     """Eigendecomposition of ``a`` block by block of ``basis`` (one dense block without a symmetry)."""
     basis = SymmetryBasis.trivial(a.shape[0]) if basis is None else basis
     blocks = []
-    for (mu, u), ab in zip(basis.blocks, basis.split(a)):
+    for (mu, u), ud, ab in zip(basis.blocks, basis.dense, basis.split(a)):
         if ab.shape[0] == 0:
             continue
         lam, v = np.linalg.eig(ab)
-        blocks.append(ModalBlock(mu, u, lam, v, np.linalg.inv(v), ab))
+        blocks.append(ModalBlock(mu, u, lam, v, np.linalg.inv(v), ab, ud))
     return ModalForm(tuple(blocks), a.shape[0])
 
 

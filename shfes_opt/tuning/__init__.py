@@ -1,0 +1,1 @@
+"""Optimisation-based tuning: specifications, goals, exact derivatives and the NLP."""

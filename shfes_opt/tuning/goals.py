@@ -1,0 +1,267 @@
+"""Tuning goals: small named factories of constraints (and the epigraph objective) on the linearised loop.
+
+Each goal turns one evaluated scenario (a plant at a speed, :class:`ScenarioEval`) into a few constraint values
+``g <= 0`` with their exact gradients with respect to the tuning vector theta, in the manner of systune's tuning
+goals. Nonsmoothness is handled as follows, and says so in the report:
+
+* **max over poles** (damping floors, decay rate): a Kreisselmeier-Steinhauser smooth max
+  ``KS = max + log(sum exp(rho (g_i - max))) / rho`` of the poles' normalised margins; it bounds the true max
+  from above by at most ``log(N)/rho`` (conservative), and poles leave or join the set smoothly because
+  their weight is ``exp(rho g_i)``;
+* **max over frequency** (sensitivity peaks): the peak frequency is found at each evaluation and held fixed for
+  the derivative (envelope theorem); the two largest local peaks of each axis are constrained separately,
+  which is an active set of fixed size;
+* **sums of harmonic amplitudes** (headroom) are smooth away from a zero amplitude.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from shfes_opt.analysis.closed import damping_ratios
+from shfes_opt.analysis.modal import ModalForm, diagonal_peaks
+from shfes_opt.closedloop import ClosedLoop, LinearClosedLoop
+from shfes_opt.tuning.derivatives import SparseDerivative, block_solve, eigen_derivatives, transfer_derivative
+
+#: Poles damped more than this are the eddy fit's stand-ins for its branch cut or plain real modes: no floor.
+CUT_DAMPING = 0.9
+#: Representative axes of the three groups (theta_y, y mirror theta_x, x by the quarter-turn symmetry).
+GROUP_AXES = {"tilt": 0, "radial": 2, "axial": 4}
+
+
+@dataclass
+class ScenarioEval:
+    """One scenario at one theta: linearisation, modal form, eigenvalue derivatives and cached solves."""
+
+    label: str
+    speed_rpm: float
+    cl: ClosedLoop
+    lin: LinearClosedLoop
+    form: ModalForm
+    d: dict[str, SparseDerivative]
+    n_par: int
+    _dlam: list | None = field(default=None, repr=False)
+
+    @property
+    def dlam(self) -> list[np.ndarray]:
+        if self._dlam is None:
+            self._dlam = eigen_derivatives(self.form, self.d["A"], self.n_par)
+        return self._dlam
+
+    def poles(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every physical pole once (upper half plane for real blocks, all of the j block) and d lambda."""
+        lams, grads = [], []
+        for blk, dl in zip(self.form.blocks, self.dlam):
+            keep = np.ones(blk.lam.size, bool) if blk.paired else blk.lam.imag >= 0
+            lams.append(blk.lam[keep])
+            grads.append(dl[keep])
+        return np.concatenate(lams), np.concatenate(grads)
+
+    def rotor_share(self) -> np.ndarray:
+        """Rotor's share of each pole's kinetic energy (rotor and housing), same order as :meth:`poles`."""
+        lay = self.cl.plant.layout
+        rotor = self.cl.plant.model.rotor
+        w = np.array([rotor.transverse_inertia_kg_m2] * 2 + [rotor.mass_kg] * 3)
+        out = []
+        for blk in self.form.blocks:
+            keep = np.ones(blk.lam.size, bool) if blk.paired else blk.lam.imag >= 0
+            v = np.asarray(blk.U @ blk.V[:, keep])
+            ke_r = (w[:, None] * np.abs(v[lay["rotor_q"]]) ** 2).sum(axis=0)
+            ke_h = (np.abs(v[lay["housing_q"]]) ** 2).sum(axis=0)     # mass-normalised modal coordinates
+            out.append(ke_r / np.maximum(ke_r + ke_h, 1e-300))
+        return np.concatenate(out)
+
+
+def _ks(values: np.ndarray, grads: np.ndarray, rho: float) -> tuple[float, np.ndarray]:
+    """Kreisselmeier-Steinhauser smooth max of ``values`` and its gradient."""
+    if values.size == 0:
+        return -1.0, np.zeros(grads.shape[1])
+    top = values.max()
+    e = np.exp(rho * (values - top))
+    ks = top + np.log(e.sum()) / rho
+    return float(ks), (e / e.sum()) @ grads
+
+
+def _zeta_and_grad(lam: np.ndarray, dlam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    mod = np.abs(lam)
+    zeta = damping_ratios(lam)
+    dmod = (lam.conj()[:, None] * dlam).real / mod[:, None]
+    dzeta = -(dlam.real * mod[:, None] - lam.real[:, None] * dmod) / mod[:, None] ** 2
+    return zeta, dzeta
+
+
+@dataclass(frozen=True)
+class Goal:
+    """Base: ``names`` of the constraints a scenario gives, ``evaluate`` their values and gradients."""
+
+    def names(self) -> list[str]:
+        raise NotImplementedError
+
+    def evaluate(self, ev: ScenarioEval) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class MinDamping(Goal):
+    """Damping ratio of every pole below ``f_max_hz`` at least ``floor`` (rotor rigid-body modes: ``rigid_floor``).
+
+    Rigid-body modes (nutation, precession, radial, axial) are the poles whose rotor share of kinetic energy is
+    above one half. Values are ``KS((floor - zeta_i)/floor)``: <= 0 when met.
+    """
+
+    floor: float
+    rigid_floor: float
+    f_max_hz: float = 1000.0
+    rho: float = 40.0
+
+    def names(self) -> list[str]:
+        return ["min_damping", "rigid_body_damping"]
+
+    def evaluate(self, ev):
+        lam, dlam = ev.poles()
+        sel = (np.abs(lam) <= 2 * np.pi * self.f_max_hz) & (np.abs(lam) > 0)
+        lam, dlam = lam[sel], dlam[sel]
+        zeta, dzeta = _zeta_and_grad(lam, dlam)
+        osc = zeta < CUT_DAMPING
+        rigid = osc & (ev.rotor_share()[sel] > 0.5)
+        out_v, out_g = [], []
+        for mask, floor in ((osc, self.floor), (rigid, self.rigid_floor)):
+            v, g = _ks((floor - zeta[mask]) / floor, -dzeta[mask] / floor, self.rho)
+            out_v.append(v)
+            out_g.append(g)
+        return np.array(out_v), np.array(out_g)
+
+
+@dataclass(frozen=True)
+class MinDecay(Goal):
+    """Every pole (damping below 0.9, any frequency) decays at least at ``rate_per_s``: Re lambda <= -rate.
+
+    This is the stability constraint with a margin; the eddy fit's real stand-ins for the fractional branch
+    cut (damping 1) are left out, as the exact-eddy verification leaves them out.
+    """
+
+    rate_per_s: float
+    rho: float = 40.0
+
+    def names(self) -> list[str]:
+        return ["min_decay"]
+
+    def evaluate(self, ev):
+        lam, dlam = ev.poles()
+        osc = damping_ratios(lam) < CUT_DAMPING
+        v, g = _ks((self.rate_per_s + lam.real[osc]) / self.rate_per_s, dlam.real[osc] / self.rate_per_s, self.rho)
+        return np.array([v]), g[None, :]
+
+
+@dataclass(frozen=True)
+class MaxSensitivity(Goal):
+    """ISO 14839-3 sensitivity peak of each axis group below the epigraph variable t (and t <= ``peak``).
+
+    Values ``|S_kk(j w*)| - t`` for the ``n_peaks`` largest local peaks w* of each group's axis; the caller adds
+    the dependence on t (the last decision variable).
+    """
+
+    peak: float
+    n_peaks: int = 2
+    band_hz: tuple[float, float] = (0.1, 5000.0)
+
+    def names(self) -> list[str]:
+        return [f"sensitivity_{g}_{k}" for g in GROUP_AXES for k in range(self.n_peaks)]
+
+    def evaluate(self, ev):
+        lin, form = ev.lin, ev.form
+        d = lin.input_slice("d_in")
+        tr = form.transfer(lin.C["e"], lin.B[:, d], lin.D["e"][:, d])
+        w_lo, w_hi = 2 * np.pi * self.band_hz[0], 2 * np.pi * self.band_hz[1]
+        top = diagonal_peaks(tr, form.poles(), w_min=w_lo, w_max=w_hi, n=400)
+        grid = np.geomspace(w_lo, w_hi, 800)
+        mag = np.abs(tr.diagonal(1j * grid))
+        vals, grads = [], []
+        for k in GROUP_AXES.values():
+            for w in _local_peaks(tr, k, top[k].w_peak_rad_per_s, grid, mag[:, k], self.n_peaks):
+                s = 1j * w
+                b_col = np.array([d.start + k])
+                x = block_solve(form, s, lin.B[:, b_col])[:, 0]
+                y = block_solve(form, s, lin.C["e"][k][:, None], transpose=True)[:, 0]
+                val = lin.C["e"][k] @ x + lin.D["e"][k, d.start + k]
+                dval = transfer_derivative(x, y, ev.d, "e", b_col, k, np.ones(1), ev.n_par)
+                vals.append(abs(val))
+                grads.append((np.conj(val) * dval).real / abs(val))
+        return np.array(vals), np.array(grads)
+
+
+def _local_peaks(tr, k: int, w_top: float, grid: np.ndarray, mag: np.ndarray, n: int) -> list[float]:
+    """The refined top peak ``w_top`` and the next largest local maxima of |S_kk| on ``grid`` (refined on a
+    local grid), at least 5 % apart in frequency; repeated if fewer exist [rad/s]."""
+    best = [w_top]
+    loc = np.flatnonzero((mag[1:-1] >= mag[:-2]) & (mag[1:-1] >= mag[2:])) + 1
+    for i in loc[np.argsort(mag[loc])[::-1]]:
+        if len(best) >= n:
+            break
+        if all(abs(np.log(grid[i] / b)) > 0.05 for b in best):
+            ww = np.linspace(grid[i - 1], grid[i + 1], 41)
+            best.append(float(ww[np.argmax(np.abs(tr.diagonal(1j * ww)[:, k]))]))
+    while len(best) < n:
+        best.append(best[0])
+    return best
+
+
+@dataclass(frozen=True)
+class AmplifierHeadroom(Goal):
+    """Each amplifier's voltage and current amplitude under runout and imbalance (summed over the sources, a
+    bound on the peak) at most ``(1 - headroom)`` of its limit, and the DAC command within ``(1 - headroom)``
+    of its range. Values: amplitude / allowed - 1."""
+
+    headroom: float
+
+    def names(self) -> list[str]:
+        return [f"{q}_{g}" for q in ("voltage", "current", "dac") for g in GROUP_AXES]
+
+    def evaluate(self, ev):
+        lin, form = ev.lin, ev.form
+        model = ev.cl.plant.model
+        w = lin.omega_rad_per_s
+        cols = np.r_[lin.input_slice("runout"), lin.input_slice("f_imbalance")]
+        sources = [(n * w, np.concatenate([c, np.zeros(5)])) for n, c in model.sensor.runout.phasors()]
+        rotor = model.rotor
+        sources.append((w, np.concatenate([np.zeros(5), rotor.mass_kg * rotor.eccentricity_m * w**2
+                                           * np.array([0, 0, 1, -1j, 0])])))
+        ch = model.amplifier.channels()
+        allowed = {"v_amp": [c.voltage_limit_v for c in ch], "i_coil": [c.current_limit_a for c in ch],
+                   "v_cmd": [ev.cl.controller.digital.dac_limit_v] * 5}
+        outs = (("voltage", "v_amp"), ("current", "i_coil"), ("dac", "v_cmd"))
+        vals = {(q, g): 0.0 for q, _ in outs for g in GROUP_AXES}
+        grads = {(q, g): np.zeros(ev.n_par) for q, _ in outs for g in GROUP_AXES}
+        rows = np.hstack([np.array([lin.C[name][k] for k in GROUP_AXES.values()]).T for _, name in outs])
+        for freq in sorted({f for f, _ in sources}):
+            s = 1j * freq
+            us = [u for f, u in sources if f == freq]
+            xs = [block_solve_complex(form, s, lin.B[:, cols], u) for u in us]
+            left = block_solve(form, s, rows, transpose=True)              # one solve for all 9 output rows
+            ys = {name: left[:, 3 * j:3 * j + 3] for j, (_, name) in enumerate(outs)}
+            for q, name in outs:
+                for j, (g, k) in enumerate(GROUP_AXES.items()):
+                    lim = allowed[name][k] * (1 - self.headroom)
+                    for u, x in zip(us, xs):
+                        y = lin.C[name][k] @ x + lin.D[name][k, cols] @ u
+                        amp = abs(y)
+                        if amp == 0:
+                            continue
+                        dy = transfer_derivative(x, ys[name][:, j], ev.d, name, cols, k, u, ev.n_par)
+                        vals[(q, g)] += amp / lim
+                        grads[(q, g)] += (np.conj(y) * dy).real / amp / lim
+        keys = [(q, g) for q, _ in outs for g in GROUP_AXES]
+        return np.array([vals[k] - 1.0 for k in keys]), np.array([grads[k] for k in keys])
+
+
+def block_solve_complex(form: ModalForm, s: complex, b: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """``(sI - A)^-1 B u`` for a complex phasor ``u`` (real and imaginary parts solved apart)."""
+    rhs = np.stack([b @ u.real, b @ u.imag], axis=1)
+    x = block_solve(form, s, rhs)
+    return x[:, 0] + 1j * x[:, 1]
+
+
+FACTORIES = {"min_damping": MinDamping, "min_decay": MinDecay, "max_sensitivity": MaxSensitivity,
+             "amplifier_headroom": AmplifierHeadroom}

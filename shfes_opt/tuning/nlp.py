@@ -1,0 +1,267 @@
+"""The tuning NLP: CasADi ``nlpsol`` with IPOPT, exact first derivatives through the closed loop.
+
+Decision vector ``x = [z, t]``: ``z`` the scaled free tuning variables (:class:`~shfes_opt.tuning.spec.Variable`),
+``t`` the epigraph variable of the objective, the largest sensitivity peak over axes, plants and speeds
+(``t <= peak limit`` is a bound). Objective ``t + w |z - z0|^2`` (``w`` the spec's gain-change weight: it keeps
+the problem well posed where the peaks do not see a variable). Constraints: every goal at every scenario (a
+plant variant at a design speed), ``g(x) <= 0``.
+
+The constraints are one ``casadi.Callback`` whose Jacobian is another callback: eigenvalue and frequency-response
+derivatives from :mod:`shfes_opt.tuning.derivatives`, exact in theta (CasADi Jacobians of the loop's matrices).
+Second derivatives of eigenvalues are not formed: IPOPT runs with its limited-memory Hessian approximation.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from shfes_opt.analysis.closed import modal_form_of
+from shfes_opt.closedloop import build_closed_loop
+from shfes_opt.model import RPM, ModelParams
+from shfes_opt.plant import build_plant
+from shfes_opt.tuning.derivatives import LoopDerivatives
+from shfes_opt.tuning.goals import MaxSensitivity, ScenarioEval
+from shfes_opt.tuning.spec import TuningSpec
+
+
+@dataclass
+class Scenario:
+    label: str
+    speed_rpm: float
+    cl: object
+    deriv: LoopDerivatives
+
+
+@dataclass
+class TuningProblem:
+    """The scenarios, the variable map and the cached evaluation of values and Jacobians."""
+
+    spec: TuningSpec
+    scenarios: list[Scenario]
+    theta0: np.ndarray
+    free: np.ndarray                         # indices of the free variables in theta
+    names: list[str] = field(default_factory=list)
+    _cache: dict = field(default_factory=dict, repr=False)
+    n_evals: int = 0
+
+    @classmethod
+    def build(cls, spec: TuningSpec, model: ModelParams) -> "TuningProblem":
+        scenarios = []
+        for variant in spec.plants:
+            plant = build_plant(variant.apply(model))
+            cl = build_closed_loop(plant, spec.start)
+            deriv = LoopDerivatives(cl)
+            for rpm in spec.speeds_rpm:
+                scenarios.append(Scenario(f"{variant.label} @ {rpm:g} rpm", rpm, cl, deriv))
+        names = spec.start.parameter_names()
+        free = np.array([names.index(v.name) for v in spec.variables])
+        prob = cls(spec, scenarios, spec.start.pack(), free)
+        prob.names = [f"{s.label}: {n}" for s in scenarios for g in spec.goals for n in g.names()]
+        return prob
+
+    # ---- variables --------------------------------------------------------------------------------------
+    @property
+    def nx(self) -> int:
+        return len(self.spec.variables) + 1
+
+    def theta(self, z: np.ndarray) -> np.ndarray:
+        th = self.theta0.copy()
+        for k, (i, v) in enumerate(zip(self.free, self.spec.variables)):
+            th[i] = self.theta0[i] * np.exp(z[k]) if v.log else self.theta0[i] + v.unit * z[k]
+        return th
+
+    def dtheta_dz(self, z: np.ndarray) -> np.ndarray:
+        """Diagonal of d theta_free / d z."""
+        return np.array([self.theta0[i] * np.exp(z[k]) if v.log else v.unit
+                         for k, (i, v) in enumerate(zip(self.free, self.spec.variables))])
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = [], []
+        for i, v in zip(self.free, self.spec.variables):
+            if v.log:
+                lo.append(np.log(v.lo))
+                hi.append(np.log(v.hi))
+            else:
+                lo.append((v.lo - self.theta0[i]) / v.unit)
+                hi.append((v.hi - self.theta0[i]) / v.unit)
+        return np.array(lo + [1.0]), np.array(hi + [self.spec.peak_limit])
+
+    # ---- evaluation -------------------------------------------------------------------------------------
+    def evaluate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Constraint values g(x) (<= 0 when met) and their Jacobian dg/dx, cached per x."""
+        key = x.tobytes()
+        if key in self._cache:
+            return self._cache[key]
+        self.n_evals += 1
+        z, t = x[:-1], x[-1]
+        th = self.theta(z)
+        dz = self.dtheta_dz(z)
+        vals, jacs = [], []
+        for sc in self.scenarios:
+            ev = scenario_eval(sc, th)
+            for goal in self.spec.goals:
+                v, g = goal.evaluate(ev)
+                jz = g[:, self.free] * dz[None, :]
+                jt = np.zeros((v.size, 1))
+                if isinstance(goal, MaxSensitivity):
+                    v = v - t
+                    jt[:] = -1.0
+                vals.append(v)
+                jacs.append(np.hstack([jz, jt]))
+        out = (np.concatenate(vals), np.vstack(jacs))
+        self._cache = {key: out}
+        return out
+
+
+def scenario_eval(sc: Scenario, theta: np.ndarray) -> ScenarioEval:
+    lin = sc.cl.linearize(sc.speed_rpm * RPM, theta)
+    return ScenarioEval(sc.label, sc.speed_rpm, sc.cl, lin, modal_form_of(sc.cl, lin),
+                        sc.deriv(sc.speed_rpm * RPM, theta), len(theta))
+
+
+class _Constraints(ca.Callback):
+    def __init__(self, prob: TuningProblem, ng: int):
+        ca.Callback.__init__(self)
+        self.prob, self.ng = prob, ng
+        self.construct("tuning_constraints", {"enable_fd": False})
+
+    def get_n_in(self):
+        return 1
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self.prob.nx, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(self.ng, 1)
+
+    def eval(self, arg):
+        return [ca.DM(self.prob.evaluate(np.asarray(arg[0], float).ravel())[0])]
+
+    def has_jacobian(self):
+        return True
+
+    def get_jacobian(self, name, inames, onames, opts):
+        self._jac = _Jacobian(self.prob, self.ng, name, opts)        # kept alive: CasADi holds a raw pointer
+        return self._jac
+
+
+class _Jacobian(ca.Callback):
+    def __init__(self, prob: TuningProblem, ng: int, name: str, opts: dict):
+        ca.Callback.__init__(self)
+        self.prob, self.ng = prob, ng
+        self.construct(name, opts)
+
+    def get_n_in(self):
+        return 2
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(self.prob.nx, 1) if i == 0 else ca.Sparsity.dense(self.ng, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(self.ng, self.prob.nx)
+
+    def eval(self, arg):
+        return [ca.DM(self.prob.evaluate(np.asarray(arg[0], float).ravel())[1])]
+
+
+class _Progress(ca.Callback):
+    """IPOPT's iterations to a stream: iteration, objective (the worst peak), worst constraint."""
+
+    def __init__(self, nx: int, ng: int, stream, t0: float):
+        ca.Callback.__init__(self)
+        self.nx, self.ng, self.stream, self.t0, self.k = nx, ng, stream, t0, 0
+        self.construct("tuning_progress", {})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        n = ca.nlpsol_out(i)
+        if n == "f":
+            return ca.Sparsity.scalar()
+        if n in ("x", "lam_x"):
+            return ca.Sparsity.dense(self.nx, 1)
+        if n in ("g", "lam_g"):
+            return ca.Sparsity.dense(self.ng, 1)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        x = np.asarray(arg[0], float).ravel()
+        g = np.asarray(arg[2], float).ravel()
+        if self.stream is not None:
+            print(f"shfes-tune: iter {self.k:3d}  worst peak t {x[-1]:.4f}  max g {g.max():+.3e}  "
+                  f"{time.perf_counter() - self.t0:6.1f} s", file=self.stream, flush=True)
+        self.k += 1
+        return [0]
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    x: np.ndarray
+    theta: np.ndarray
+    status: str
+    success: bool
+    iterations: int
+    wall_s: float
+    objective: float
+    g: np.ndarray
+    lam_g: np.ndarray
+    names: list[str]
+
+
+def solve(prob: TuningProblem, *, stream=sys.stderr, max_iter: int | None = None) -> SolveResult:
+    """Run IPOPT from the spec's start point; ``stream=None`` is quiet."""
+    t0 = time.perf_counter()
+    x0 = np.zeros(prob.nx)
+    g0, _ = prob.evaluate(np.r_[np.zeros(prob.nx - 1), prob.spec.peak_limit])
+    # start t at the worst peak now (the rows hold |S| - t), within its bounds
+    worst = prob.spec.peak_limit + float(np.max(g0[sens_mask(prob)]))
+    ng = g0.size
+    lbx, ubx = prob.bounds()
+    x0[-1] = min(max(worst, lbx[-1]), ubx[-1])
+    cons = _Constraints(prob, ng)
+    x = ca.MX.sym("x", prob.nx)
+    w = prob.spec.gain_change_weight
+    f = x[-1] + w * ca.sumsqr(x[:-1])
+    progress = _Progress(prob.nx, ng, stream, t0)
+    opts = {"ipopt.hessian_approximation": "limited-memory", "ipopt.max_iter": max_iter or prob.spec.max_iter,
+            "ipopt.tol": 1e-5, "ipopt.acceptable_tol": 1e-3, "ipopt.print_level": 0, "print_time": False,
+            "ipopt.sb": "yes", "iteration_callback": progress, "ipopt.mu_strategy": "adaptive"}
+    solver = ca.nlpsol("tune", "ipopt", {"x": x, "f": f, "g": cons(x)}, opts)
+    res = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=-np.inf, ubg=0.0)
+    stats = solver.stats()
+    xs = np.asarray(res["x"], float).ravel()
+    g, _ = prob.evaluate(xs)
+    return SolveResult(x=xs, theta=prob.theta(xs[:-1]), status=str(stats.get("return_status")),
+                       success=bool(stats.get("success")), iterations=int(stats.get("iter_count", 0)),
+                       wall_s=time.perf_counter() - t0, objective=float(res["f"]), g=g,
+                       lam_g=np.asarray(res["lam_g"], float).ravel(), names=prob.names)
+
+
+def sens_mask(prob: TuningProblem) -> np.ndarray:
+    """Which constraint rows are sensitivity epigraph rows."""
+    rows = []
+    for _ in prob.scenarios:
+        for goal in prob.spec.goals:
+            rows += [isinstance(goal, MaxSensitivity)] * len(goal.names())
+    return np.array(rows)

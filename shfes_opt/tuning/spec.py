@@ -1,0 +1,202 @@
+"""Tuning specifications (``tuning/*.toml`` with a ``[spec]`` table): what to tune, where, against what.
+
+A spec names its start controller (structure and starting point, a controller file), the design speeds, the
+plants of a multi-model design, the free tuning variables with bounds and scaling, the objective and the goals
+(:mod:`shfes_opt.tuning.goals`). Every number is ``{ value, source }``; a bad entry is one line naming the file,
+the key and the value (``ModelError``, exit status 2 at the command line).
+
+Example (``tuning/full-speed.toml``)::
+
+    [spec]
+    name = "full-speed"
+    description = "..."
+    [structure]
+    start = "full-speed-start.toml"          # controller file: stages and start values, relative to this file
+    [speeds]
+    design_rpm = { value = 5000.0, source = "paper: Table 1" }
+    spread = { value = 0.05, source = "assumed: ..." }   # speeds design x (1 - spread, 1, 1 + spread)
+    [plants]
+    scale = { value = 0.1, source = "assumed: ..." }     # Kp, Ki, coil L and eddy lag scaled together
+    [variables]
+    "tilt.p" = { lo = 0.5, hi = 2.0 }                      # factors of the start value (log scaling)
+    "cross.p" = { lo = 0.0, hi = 2e4, linear = 1e3 }       # absolute bounds, linear scaling with that unit
+    [objective]
+    type = "max_sensitivity"
+    gain_change_weight = { value = 1e-3, source = "designed: ..." }
+    [goals.min_damping] ...
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+from shfes_opt.control.controller import Controller, load_controller
+from shfes_opt.model import ModelParams
+from shfes_opt.params import ModelError, Provenance, Section, open_parameter_file
+from shfes_opt.tuning.goals import AmplifierHeadroom, Goal, MaxSensitivity, MinDamping, MinDecay
+
+PLANT_FACTORS = ("kp", "ki", "inductance", "eddy_lag")
+
+
+@dataclass(frozen=True)
+class Variable:
+    """One free tuning variable: ``log`` scaling, theta = start exp(z), z in [ln lo, ln hi] (lo, hi factors of
+    the start value); or ``linear`` scaling, theta = start + unit z, theta in [lo, hi] (absolute)."""
+
+    name: str
+    lo: float
+    hi: float
+    unit: float | None = None                 # None: log scaling
+
+    @property
+    def log(self) -> bool:
+        return self.unit is None
+
+
+@dataclass(frozen=True)
+class PlantVariant:
+    """A copy of the nominal plant with Kp, Ki, coil inductance and eddy lag scaled by these factors."""
+
+    label: str
+    factors: dict
+
+    def apply(self, model: ModelParams) -> ModelParams:
+        f = self.factors
+        b = model.bearing
+        bearing = dataclasses.replace(
+            b, kp_tilt_n_m_per_rad=b.kp_tilt_n_m_per_rad * f["kp"], kp_radial_n_per_m=b.kp_radial_n_per_m * f["kp"],
+            kp_axial_n_per_m=b.kp_axial_n_per_m * f["kp"], ki_tilt_n_m_per_a=b.ki_tilt_n_m_per_a * f["ki"],
+            ki_radial_n_per_a=b.ki_radial_n_per_a * f["ki"], ki_axial_n_per_a=b.ki_axial_n_per_a * f["ki"],
+            **{f"eddy_{g}": dataclasses.replace(b.eddy(g), datum_phase_deg=b.eddy(g).datum_phase_deg * f["eddy_lag"])
+               for g in ("tilt", "radial", "axial")})
+        amp = model.amplifier
+        amplifier = dataclasses.replace(amp, **{g: dataclasses.replace(getattr(amp, g), inductance_h=getattr(
+            amp, g).inductance_h * f["inductance"]) for g in ("tilt", "radial", "axial")})
+        return dataclasses.replace(model, bearing=bearing, amplifier=amplifier)
+
+
+@dataclass(frozen=True)
+class TuningSpec:
+    name: str
+    description: str
+    path: str
+    sha256: str
+    start: Controller
+    speeds_rpm: tuple[float, ...]
+    spread: float
+    plants: tuple[PlantVariant, ...]
+    variables: tuple[Variable, ...]
+    goals: tuple[Goal, ...]
+    peak_limit: float
+    gain_change_weight: float
+    max_iter: int
+    provenance: tuple[Provenance, ...]
+
+    def with_speed(self, design_rpm: float) -> "TuningSpec":
+        """The same spec about another design speed [rpm] (same relative spread)."""
+        return dataclasses.replace(self, speeds_rpm=speeds_around(design_rpm, self.spread))
+
+
+def speeds_around(design_rpm: float, spread: float) -> tuple[float, ...]:
+    """The design speed and the speeds ``spread`` (a fraction) either side of it [rpm]."""
+    return tuple(sorted({design_rpm * (1 - spread), design_rpm, design_rpm * (1 + spread)}))
+
+
+def _variables(sec: Section, start: Controller, path: str) -> tuple[Variable, ...]:
+    names = start.parameter_names()
+    values = dict(zip(names, start.pack()))
+    out = []
+    for key in sec.keys():
+        raw = sec.raw(key)
+        if key not in names:
+            raise sec.error(key, raw, f"not a tuning variable of the start controller (one of: {', '.join(names)})")
+        if not isinstance(raw, dict) or set(raw) - {"lo", "hi", "linear"} or not {"lo", "hi"} <= set(raw):
+            raise sec.error(key, raw, "expected { lo = ..., hi = ... } (factors) or { lo, hi, linear = unit }")
+        nums = {}
+        for k, v in raw.items():
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise sec.error(f"{key}.{k}", v, "expected a finite number")
+            nums[k] = float(v)
+        start_v = values[key]
+        if "linear" in nums:
+            if nums["linear"] <= 0 or not nums["lo"] <= start_v <= nums["hi"]:
+                raise sec.error(key, raw, f"needs linear > 0 and lo <= start value ({start_v:g}) <= hi")
+            out.append(Variable(key, nums["lo"], nums["hi"], nums["linear"]))
+        else:
+            if start_v <= 0 or not 0 < nums["lo"] <= 1 <= nums["hi"]:
+                raise sec.error(key, raw, f"log scaling needs a positive start value ({start_v:g}) and "
+                                          "0 < lo <= 1 <= hi (factors of it)")
+            out.append(Variable(key, nums["lo"], nums["hi"]))
+    if not out:
+        raise sec.table_error("no free variables")
+    return tuple(out)
+
+
+def load_spec(path: str | Path, start: str | Path | None = None) -> TuningSpec:
+    """Read and validate a tuning specification (see the module docstring); ``start`` replaces the spec's
+    start controller (it must have the spec's variables, whose bounds are checked against it)."""
+    top, record, digest, name, description = open_parameter_file(path, "spec")
+    path = Path(path)
+    st = top.section("structure")
+    spec_start = path.parent / st.string("start")
+    st.done()
+    start = load_controller(spec_start if start is None else start)
+
+    sp = top.section("speeds")
+    design = sp.number("design_rpm", positive=True, hi=1e5)
+    spread = sp.number("spread", nonnegative=True, hi=0.5)
+    sp.done()
+
+    pl = top.section("plants")
+    scale = pl.number("scale", nonnegative=True, hi=0.5)
+    pl.done()
+    plants = [PlantVariant("nominal", {k: 1.0 for k in PLANT_FACTORS})]
+    if scale > 0:
+        # the two corners where every change points one way: Kp more negative, Ki lower, coil slower, eddy lag
+        # larger (the loop's margins shrink) and the opposite (the notches and the housing see more gain)
+        plants.append(PlantVariant(f"weak (+-{scale:g})", {"kp": 1 + scale, "ki": 1 - scale,
+                                                            "inductance": 1 + scale, "eddy_lag": 1 + scale}))
+        plants.append(PlantVariant(f"strong (+-{scale:g})", {"kp": 1 - scale, "ki": 1 + scale,
+                                                              "inductance": 1 - scale, "eddy_lag": 1 - scale}))
+
+    variables = _variables(top.section("variables"), start, str(path))
+
+    ob = top.section("objective")
+    ob.string("type", ("max_sensitivity",))
+    weight = ob.number("gain_change_weight", nonnegative=True, hi=1e3)
+    max_iter = ob.number("max_iter", integer=True, lo=1, hi=10000)
+    ob.done()
+
+    gs = top.section("goals")
+    goals: list[Goal] = []
+    if gs.has("min_damping"):
+        s = gs.section("min_damping")
+        goals.append(MinDamping(floor=s.number("floor", positive=True, hi=1.0),
+                                rigid_floor=s.number("rigid_body_floor", positive=True, hi=1.0),
+                                f_max_hz=s.number("f_max_hz", positive=True)))
+        s.done()
+    if gs.has("min_decay"):
+        s = gs.section("min_decay")
+        goals.append(MinDecay(rate_per_s=s.number("rate_per_s", positive=True)))
+        s.done()
+    peak = math.inf
+    if gs.has("max_sensitivity"):
+        s = gs.section("max_sensitivity")
+        peak = s.number("peak", lo=1.0)
+        goals.append(MaxSensitivity(peak=peak))
+        s.done()
+    if gs.has("amplifier_headroom"):
+        s = gs.section("amplifier_headroom")
+        goals.append(AmplifierHeadroom(headroom=s.number("headroom", nonnegative=True, hi=0.99)))
+        s.done()
+    gs.done()
+    if not any(isinstance(g, MaxSensitivity) for g in goals):
+        raise ModelError(path, "goals.max_sensitivity", None, "the objective needs the max_sensitivity goal")
+    top.done()
+    return TuningSpec(name=name, description=description, path=str(path), sha256=digest, start=start,
+                      speeds_rpm=speeds_around(design, spread), spread=spread, plants=tuple(plants), variables=variables,
+                      goals=tuple(goals), peak_limit=peak, gain_change_weight=weight, max_iter=int(max_iter),
+                      provenance=tuple(record))
