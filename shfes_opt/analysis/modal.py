@@ -262,7 +262,8 @@ class ModalTransfer:
 
 
 def diagonal_peaks(transfer: ModalTransfer, poles: np.ndarray, *, w_min: float, w_max: float, n: int = 400,
-                   zeta_light: float = 0.3, n_zoom: int = 15, levels: int = 4, keep: float = 0.7) -> list:
+                   zeta_light: float = 0.3, n_zoom: int = 15, levels: int = 4, keep: float = 0.7,
+                   local: bool = False) -> list:
     """Peak of |G_kk(jw)| over ``[w_min, w_max]`` [rad/s] for every diagonal channel k.
 
     A log grid of ``n`` points finds the broad maxima; every lightly damped pole (damping ratio below
@@ -272,6 +273,9 @@ def diagonal_peaks(transfer: ModalTransfer, poles: np.ndarray, *, w_min: float, 
     value at its own frequency) are zoomed ``levels`` times on ``n_zoom`` points, each level 7 times finer:
     from a window of 4 |Re lambda| (or one grid cell) to within 8e-4 |Re lambda| of the peak, a relative
     error of the peak below 1e-6. All channels are evaluated together at each level.
+
+    With ``local`` each channel's entry is instead the list of its refined local maxima ``(w, |G_kk|)``
+    (candidates that converged to one maximum, within 1e-4 in frequency, merged), largest first.
     """
     from shfes_opt.analysis.freq import PeakResult
     w = np.geomspace(w_min, w_max, n)
@@ -309,6 +313,13 @@ def diagonal_peaks(transfer: ModalTransfer, poles: np.ndarray, *, w_min: float, 
     results = []
     for k in range(n_ch):
         sel = np.flatnonzero(chan == k)
+        if local:
+            found: list[tuple[float, float]] = []
+            for i in sel[np.argsort(best[sel])[::-1]]:
+                if all(abs(best_w[i] / w - 1) > 1e-4 for w, _ in found):
+                    found.append((float(best_w[i]), float(best[i])))
+            results.append(found)
+            continue
         i = sel[np.argmax(best[sel])]
         pk, wk = float(best[i]), float(best_w[i])
         results.append(PeakResult(k, pk, 20 * np.log10(pk), wk, wk / (2 * np.pi)))

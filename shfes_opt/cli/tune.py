@@ -2,8 +2,9 @@
 
 Writes ``DIR/controller.toml`` (loadable by shfes-analyze and shfes-check; its ``[claims]`` are what the run
 verified), ``report.json``, figures, the spec, the start controller and the resolved model. Progress goes to
-stderr (``--quiet`` silences it). Exit status: 0 solved and re-verified; 1 the solve failed, the spec cannot be
-met or the re-verification failed (the failing constraints are named; nothing is written); 2 bad input.
+stderr (``--quiet`` silences it). Exit status: 0 solved (or stopped at the iteration limit at a point meeting
+every constraint, which the report's status says) and re-verified; 1 the solve failed, the spec cannot be met
+or the re-verification failed (the failing constraints are named; nothing is written); 2 bad input.
 """
 
 from __future__ import annotations
@@ -81,7 +82,9 @@ def _run(args, spec, model, design: float, out: Path) -> int:
     prob = TuningProblem.build(spec, model)
     res = solve(prob, stream=stream, max_iter=args.max_iter)
     failing = [(n, g) for n, g in zip(res.names, res.g) if g > 1e-6]
-    if failing or not res.success:
+    # a feasible point after the iteration limit is a usable controller, not a proven optimum: kept, and said
+    usable = res.success or res.status == "Maximum_Iterations_Exceeded"
+    if failing or not usable:
         print(f"shfes-tune: {res.status} after {res.iterations} iterations ({res.wall_s:.1f} s); "
               f"{len(failing)} constraints not met (g > 0; nothing written):")
         for n, g in sorted(failing, key=lambda r: -r[1])[:20]:
@@ -115,6 +118,8 @@ def _run(args, spec, model, design: float, out: Path) -> int:
     files.update(R.figures(cl_before, cl_after, design))
     R.write_folder(out, files)
     sens = after.get("sensitivity_peak", {})
+    if not res.success:
+        print(f"shfes-tune: {res.status}: every constraint is met, but optimality is not proven")
     print(f"shfes-tune: {res.status}, {res.iterations} iterations, {res.wall_s:.1f} s; worst sensitivity peak "
           f"{res.x[-1]:.3f} over {len(prob.scenarios)} scenarios; at {design:g} rpm: min damping "
           f"{after['min_damping_ratio']:.4f}, S " + ", ".join(f"{a} {sens[a]['abs']:.2f}" for a in ("theta_x", "x", "z"))

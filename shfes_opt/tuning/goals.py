@@ -8,9 +8,9 @@ goals. Nonsmoothness is handled as follows, and says so in the report:
   ``KS = max + log(sum exp(rho (g_i - max))) / rho`` of the poles' normalised margins; it bounds the true max
   from above by at most ``log(N)/rho`` (conservative), and poles leave or join the set smoothly because
   their weight is ``exp(rho g_i)``;
-* **max over frequency** (sensitivity peaks): the peak frequency is found at each evaluation and held fixed for
-  the derivative (envelope theorem); the two largest local peaks of each axis are constrained separately,
-  which is an active set of fixed size;
+* **max over frequency** (sensitivity peaks): every local maximum near the largest is found and refined at
+  each evaluation and held fixed for its derivative (envelope theorem); they enter one KS smooth max per axis,
+  so a second resonance overtaking the first moves the constraint continuously;
 * **sums of harmonic amplitudes** (headroom) are smooth away from a zero amplitude.
 """
 
@@ -159,53 +159,53 @@ class MinDecay(Goal):
 class MaxSensitivity(Goal):
     """ISO 14839-3 sensitivity peak of each axis group below the epigraph variable t (and t <= ``peak``).
 
-    Values ``|S_kk(j w*)| - t`` for the ``n_peaks`` largest local peaks w* of each group's axis; the caller adds
-    the dependence on t (the last decision variable).
+    One value per group, ``KS(|S_kk(j w_i)|) - t`` over the ``n_peaks`` largest refined local maxima w_i of the
+    group's axis within ``7/rho`` of its largest (lower ones weigh under 1e-3): a smooth upper bound of the
+    peak, higher by at most ``log(N)/rho`` (0.022 for three close peaks); each maximum's derivative is taken at its frequency (envelope
+    theorem). The caller adds the dependence on t (the last decision variable).
     """
 
     peak: float
-    n_peaks: int = 2
+    rho: float = 50.0
+    n_peaks: int = 3
     band_hz: tuple[float, float] = (0.1, 5000.0)
 
     def names(self) -> list[str]:
-        return [f"sensitivity_{g}_{k}" for g in GROUP_AXES for k in range(self.n_peaks)]
+        return [f"sensitivity_{g}" for g in GROUP_AXES]
+
+    def peaks(self, ev: ScenarioEval) -> list[tuple[int, float]]:
+        """(axis, frequency [rad/s]) of the local maxima that enter the constraints at this evaluation."""
+        lin, form = ev.lin, ev.form
+        d = lin.input_slice("d_in")
+        tr = form.transfer(lin.C["e"], lin.B[:, d], lin.D["e"][:, d])
+        found = diagonal_peaks(tr, form.poles(), w_min=2 * np.pi * self.band_hz[0],
+                               w_max=2 * np.pi * self.band_hz[1], n=400, local=True)
+        out = []
+        for k in GROUP_AXES.values():
+            top = found[k][0][1]
+            out += [(k, w) for w, v in found[k][:self.n_peaks] if v >= top - 7.0 / self.rho]
+        return out
 
     def evaluate(self, ev):
         lin, form = ev.lin, ev.form
         d = lin.input_slice("d_in")
-        tr = form.transfer(lin.C["e"], lin.B[:, d], lin.D["e"][:, d])
-        w_lo, w_hi = 2 * np.pi * self.band_hz[0], 2 * np.pi * self.band_hz[1]
-        top = diagonal_peaks(tr, form.poles(), w_min=w_lo, w_max=w_hi, n=400)
-        grid = np.geomspace(w_lo, w_hi, 800)
-        mag = np.abs(tr.diagonal(1j * grid))
+        peaks = self.peaks(ev)
         vals, grads = [], []
         for k in GROUP_AXES.values():
-            for w in _local_peaks(tr, k, top[k].w_peak_rad_per_s, grid, mag[:, k], self.n_peaks):
+            v_k, g_k = [], []
+            for w in (w for kk, w in peaks if kk == k):
                 s = 1j * w
                 b_col = np.array([d.start + k])
                 x = block_solve(form, s, lin.B[:, b_col])[:, 0]
                 y = block_solve(form, s, lin.C["e"][k][:, None], transpose=True)[:, 0]
                 val = lin.C["e"][k] @ x + lin.D["e"][k, d.start + k]
                 dval = transfer_derivative(x, y, ev.d, "e", b_col, k, np.ones(1), ev.n_par)
-                vals.append(abs(val))
-                grads.append((np.conj(val) * dval).real / abs(val))
+                v_k.append(abs(val))
+                g_k.append((np.conj(val) * dval).real / abs(val))
+            v, g = _ks(np.array(v_k), np.array(g_k), self.rho)
+            vals.append(v)
+            grads.append(g)
         return np.array(vals), np.array(grads)
-
-
-def _local_peaks(tr, k: int, w_top: float, grid: np.ndarray, mag: np.ndarray, n: int) -> list[float]:
-    """The refined top peak ``w_top`` and the next largest local maxima of |S_kk| on ``grid`` (refined on a
-    local grid), at least 5 % apart in frequency; repeated if fewer exist [rad/s]."""
-    best = [w_top]
-    loc = np.flatnonzero((mag[1:-1] >= mag[:-2]) & (mag[1:-1] >= mag[2:])) + 1
-    for i in loc[np.argsort(mag[loc])[::-1]]:
-        if len(best) >= n:
-            break
-        if all(abs(np.log(grid[i] / b)) > 0.05 for b in best):
-            ww = np.linspace(grid[i - 1], grid[i + 1], 41)
-            best.append(float(ww[np.argmax(np.abs(tr.diagonal(1j * ww)[:, k]))]))
-    while len(best) < n:
-        best.append(best[0])
-    return best
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,234 @@
+"""The tuner: every constraint's gradient against finite differences at a non-default point, a one-variable
+problem whose optimum a dense scan with an independent peak finder locates, an unreachable spec refused with
+its constraint named, the written controller loading back to the same poles, and bad specs refused in one line."""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from shfes_opt.analysis.freq import sensitivity_peaks
+from shfes_opt.cli.tune import main as tune_main
+from shfes_opt.closedloop import build_closed_loop
+from shfes_opt.control.controller import load_controller
+from shfes_opt.model import RPM
+from shfes_opt.tuning import result as R
+from shfes_opt.tuning.goals import MaxSensitivity
+from shfes_opt.tuning.nlp import TuningProblem, scenario_eval, solve
+from shfes_opt.tuning.spec import load_spec
+
+TUNING = Path(__file__).resolve().parent.parent / "tuning"
+
+
+def small_spec(tmp_path: Path, variables: str, goals: str, *, scale: float = 0.0, spread: float = 0.0,
+               max_iter: int = 30, name: str = "small", weight: float = 0.0) -> Path:
+    text = f'''
+[spec]
+name = "{name}"
+description = "test spec"
+[structure]
+start = "{(TUNING / "full-speed-start.toml").as_posix()}"
+[speeds]
+design_rpm = {{ value = 5000.0, source = "paper: Table 1" }}
+spread = {{ value = {spread}, source = "assumed: test" }}
+[plants]
+scale = {{ value = {scale}, source = "assumed: test" }}
+[variables]
+{variables}
+[objective]
+type = "max_sensitivity"
+gain_change_weight = {{ value = {weight}, source = "designed: test" }}
+max_iter = {{ value = {max_iter}, source = "designed: test" }}
+{goals}
+'''
+    p = tmp_path / f"{name}.toml"
+    p.write_text(text)
+    return p
+
+
+ALL_GOALS = '''
+[goals.min_damping]
+floor = { value = 0.005, source = "designed: test" }
+rigid_body_floor = { value = 0.01, source = "designed: test" }
+f_max_hz = { value = 1000.0, source = "designed: test" }
+[goals.min_decay]
+rate_per_s = { value = 0.5, source = "designed: test" }
+[goals.max_sensitivity]
+peak = { value = 3.0, source = "assumed: zone A" }
+[goals.amplifier_headroom]
+headroom = { value = 0.2, source = "designed: test" }
+'''
+FEW_VARIABLES = '''
+"tilt.d" = { lo = 0.5, hi = 2.0 }
+"radial.p" = { lo = 0.5, hi = 2.0 }
+"axial.d" = { lo = 0.5, hi = 2.0 }
+"cross.p" = { lo = 0.0, hi = 20000.0, linear = 1000.0 }
+"cross.d" = { lo = -50.0, hi = 80.0, linear = 10.0 }
+"tilt.stage0.lead.center_hz" = { lo = 0.5, hi = 2.0 }
+"tilt.stage2.notch.zeta" = { lo = 0.2, hi = 4.0 }
+"tilt.stage2.notch.beta" = { lo = 0.5, hi = 2.0 }
+'''
+
+
+@pytest.fixture(scope="module")
+def fd_problem(tmp_path_factory, model):
+    spec = load_spec(small_spec(tmp_path_factory.mktemp("fd"), FEW_VARIABLES, ALL_GOALS))
+    return TuningProblem.build(spec, model)
+
+
+def _sens_rows(prob) -> np.ndarray:
+    from shfes_opt.tuning.nlp import sens_mask
+    return sens_mask(prob)
+
+
+def _ks_at(goal, pairs, h):
+    """Central difference of the KS aggregate of peak values, the peaks held at their frequencies."""
+    ks = lambda v: v.max() + np.log(np.exp(goal.rho * (v - v.max())).sum()) / goal.rho  # noqa: E731
+    plus, minus = np.array([p for p, _ in pairs]), np.array([m for _, m in pairs])
+    return (ks(plus) - ks(minus)) / (2 * h)
+
+
+def test_every_constraint_gradient_against_finite_differences(fd_problem):
+    """At a point away from the start (every variable moved): the pole and headroom rows against central
+    differences of the constraint vector itself; the sensitivity rows, whose peak frequency the derivative
+    holds fixed (envelope theorem), against central differences of |S_kk(j w*)| by dense solves at that w*."""
+    prob = fd_problem
+    rng = np.random.default_rng(7)
+    x = np.r_[rng.uniform(-0.15, 0.15, prob.nx - 1), 2.5]
+    g, jac = prob.evaluate(x)
+    assert jac.shape == (g.size, prob.nx)
+    sens = _sens_rows(prob)
+    goal = next(gl for gl in prob.spec.goals if isinstance(gl, MaxSensitivity))
+    sc = prob.scenarios[0]
+    ev0 = scenario_eval(sc, prob.theta(x[:-1]))
+    peaks = goal.peaks(ev0)
+    assert {k for k, _ in peaks} == {0, 2, 4} and sens.sum() == 3
+
+    def s_at(z, k, w):
+        lin = sc.cl.linearize(sc.speed_rpm * RPM, prob.theta(z))
+        d = lin.input_slice("d_in")
+        col = np.linalg.solve(1j * w * np.eye(lin.A.shape[0]) - lin.A, lin.B[:, d.start + k])
+        return abs(lin.C["e"][k] @ col + lin.D["e"][k, d.start + k])
+
+    # h = 1e-5 in the log/linear scaled variables: truncation error ~1e-10; the evaluations are accurate to
+    # ~1e-10 (eigenvalues, dense solves), so the differences carry ~1e-5 of noise: the absolute floor below
+    h = 1e-5
+    for k in range(prob.nx - 1):
+        e = h * np.eye(prob.nx)[k]
+        fd = (prob.evaluate(x + e)[0] - prob.evaluate(x - e)[0]) / (2 * h)
+        fd[sens] = [_ks_at(goal, [(s_at(x[:-1] + e[:-1], ax, w), s_at(x[:-1] - e[:-1], ax, w))
+                                  for ax, w in peaks if ax == k_ax], h) for k_ax in (0, 2, 4)]
+        err = np.abs(jac[:, k] - fd) / (1e-4 * np.abs(fd) + 1e-5)
+        worst = int(np.argmax(err))
+        assert err[worst] <= 1.0, (prob.spec.variables[k].name, prob.names[worst], jac[worst, k], fd[worst])
+    assert np.all(jac[sens, -1] == -1.0) and np.all(jac[~sens, -1] == 0.0)       # the epigraph variable
+    assert np.all(np.abs(jac[:, :-1]).max(axis=0) > 1e-3)                        # every variable moves something
+
+
+def test_one_variable_optimum_matches_a_dense_scan(tmp_path, model):
+    """Minimise the worst sensitivity peak over tilt.d alone from a perturbed start; the optimum against a scan
+    of tilt.d whose peaks come from the Schur-based finder of analysis.freq (another code path)."""
+    spec = load_spec(small_spec(tmp_path, '"tilt.d" = { lo = 0.4, hi = 1.6 }', '''
+[goals.max_sensitivity]
+peak = { value = 10.0, source = "assumed: loose" }
+''', max_iter=40))
+    prob = TuningProblem.build(spec, model)
+    prob.theta0 = prob.theta0.copy()
+    i = prob.free[0]
+    d0 = prob.theta0[i]
+    prob.theta0[i] = d0 * 1.3                                   # perturbed start
+    res = solve(prob, stream=None)
+    assert res.success
+    d_opt = res.theta[i]
+    cl = prob.scenarios[0].cl
+
+    def worst_peak(d):
+        th = prob.theta0.copy()
+        th[i] = d
+        lin = cl.linearize(5000 * RPM, th)
+        sl = lin.input_slice("d_in")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            pk = sensitivity_peaks(lin.A, lin.B[:, sl], lin.C["e"], lin.D["e"][:, sl],
+                                   w_min=2 * np.pi * 0.1, w_max=2 * np.pi * 5000, n=600)
+        return max(p.peak_abs for p in pk)
+
+    ds = d0 * 1.3 * np.geomspace(0.4, 1.6, 25)
+    vals = np.array([worst_peak(d) for d in ds])
+    j = int(np.argmin(vals))
+    fine = np.geomspace(ds[max(j - 1, 0)], ds[min(j + 1, ds.size - 1)], 21)
+    fvals = np.array([worst_peak(d) for d in fine])
+    assert worst_peak(d_opt) <= fvals.min() * (1 + 2e-3)
+    assert res.x[-1] == pytest.approx(worst_peak(d_opt), rel=2e-3)
+
+
+def test_unreachable_spec_is_refused_naming_the_constraint(tmp_path, capsys):
+    """A sensitivity peak of 1.2 is below what this loop around an unstable plant can reach (its peaks stay
+    near 2): exit 1, the sensitivity rows named with their excess, nothing written."""
+    spec = small_spec(tmp_path, FEW_VARIABLES, ALL_GOALS.replace('peak = { value = 3.0', 'peak = { value = 1.2'),
+                      max_iter=15)
+    out = tmp_path / "out"
+    assert tune_main(["--spec", str(spec), "--out", str(out), "--quiet"]) == 1
+    text = capsys.readouterr().out
+    assert "constraints not met" in text and "sensitivity_" in text
+    assert not out.exists() and not list(tmp_path.glob(".out.*"))
+
+
+RELAXED_GOALS = ALL_GOALS.replace('floor = { value = 0.005', 'floor = { value = 0.002').replace(
+    'rigid_body_floor = { value = 0.01', 'rigid_body_floor = { value = 0.004')
+THREE_VARIABLES = '''
+"tilt.d" = { lo = 0.5, hi = 2.0 }
+"cross.p" = { lo = 0.0, hi = 20000.0, linear = 5000.0 }
+"tilt.stage2.notch.beta" = { lo = 0.5, hi = 2.0 }
+'''
+
+
+def test_cli_writes_a_controller_that_loads_back_to_the_same_poles(tmp_path, model, capsys):
+    spec_path = small_spec(tmp_path, THREE_VARIABLES, RELAXED_GOALS, max_iter=60, weight=1e-3)
+    out = tmp_path / "tuned"
+    assert tune_main(["--spec", str(spec_path), "--out", str(out), "--quiet"]) == 0
+    files = {p.name for p in out.iterdir()}
+    assert {"controller.toml", "report.json", "spec.toml", "start-controller.toml", "model.resolved.json",
+            "poles.png", "sensitivity.png", "amplifiers.png"} <= files
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["success"] and all(c["holds"] for c in rep["constraints"]) and rep["verification"]["passed"]
+    assert set(rep["sensitivity_peak"]) == {"theta_x", "theta_y", "x", "y", "z"}
+    ctrl = load_controller(out / "controller.toml")
+    assert ctrl.claims["zone"] == "A" and ctrl.claims["from_rpm"] == 5000
+    spec = load_spec(spec_path)
+    theta = np.array([rep["variables"].get(n, v) for n, v in zip(spec.start.parameter_names(), spec.start.pack())])
+    from shfes_opt.plant import build_plant
+    plant = build_plant(model)
+    a = np.sort_complex(build_closed_loop(plant, ctrl).linearize(5000 * RPM).poles())
+    b = np.sort_complex(build_closed_loop(plant, spec.start).linearize(5000 * RPM, theta).poles())
+    np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9)
+    assert all(p.kind == "tuned" for p in ctrl.provenance if p.key in {R.provenance_key(v.name) for v in spec.variables})
+
+
+@pytest.mark.parametrize("old, new, key", [
+    ('"tilt.d" = { lo = 0.5, hi = 2.0 }', '"tilt.dd" = { lo = 0.5, hi = 2.0 }', "variables.tilt.dd"),
+    ('"tilt.d" = { lo = 0.5, hi = 2.0 }', '"tilt.d" = { lo = 1.5, hi = 2.0 }', "variables.tilt.d"),
+    ('peak = { value = 3.0', 'peak = { value = 0.5', "goals.max_sensitivity.peak"),
+    ('rate_per_s = { value = 0.5', 'rate_per_s = { value = -1', "goals.min_decay.rate_per_s"),
+    ('type = "max_sensitivity"', 'type = "min_voltage"', "objective.type"),
+])
+def test_bad_spec_is_refused_in_one_line(tmp_path, capsys, old, new, key):
+    p = small_spec(tmp_path, FEW_VARIABLES, ALL_GOALS)
+    text = p.read_text()
+    assert old in text
+    p.write_text(text.replace(old, new, 1))
+    assert tune_main(["--spec", str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and key in err[0] and str(p) in err[0]
+
+
+@pytest.mark.slow
+def test_default_spec_tunes_at_5000(tmp_path):
+    """The README's command on the default spec: solved, zone A, re-verified over 4750-5250 rpm."""
+    assert tune_main(["--speed", "5000", "--out", str(tmp_path / "t"), "--quiet"]) == 0
+    rep = json.loads((tmp_path / "t" / "report.json").read_text())
+    assert rep["worst_sensitivity_peak"] <= 3.0 and rep["verification"]["passed"]
