@@ -232,3 +232,19 @@ def test_default_spec_tunes_at_5000(tmp_path):
     assert tune_main(["--speed", "5000", "--out", str(tmp_path / "t"), "--quiet"]) == 0
     rep = json.loads((tmp_path / "t" / "report.json").read_text())
     assert rep["worst_sensitivity_peak"] <= 3.0 and rep["verification"]["passed"]
+
+
+def test_committed_tune_result_was_made_from_the_committed_files():
+    """results/tune-5000 holds the spec, start controller and model hashes of today's files (re-run
+    ``shfes-tune --speed 5000`` after changing any of them), and its controller claims what it verified."""
+    import hashlib
+    root = TUNING.parent
+    sha = lambda p: hashlib.sha256(p.read_bytes()).hexdigest()  # noqa: E731
+    rep = json.loads((root / "results" / "tune-5000" / "report.json").read_text())
+    assert rep["spec_sha256"] == sha(TUNING / "full-speed.toml")
+    assert rep["start_controller_sha256"] == sha(TUNING / "full-speed-start.toml")
+    assert rep["model_sha256"] == sha(root / "models" / "shfes-100kwh.toml")
+    assert (root / "results" / "tune-5000" / "spec.toml").read_bytes() == (TUNING / "full-speed.toml").read_bytes()
+    ctrl = load_controller(root / "results" / "tune-5000" / "controller.toml")
+    assert (ctrl.claims["from_rpm"], ctrl.claims["to_rpm"]) == tuple(rep["verification"]["band_rpm"])
+    assert rep["verification"]["passed"] and rep["worst_sensitivity_peak"] <= 3.0

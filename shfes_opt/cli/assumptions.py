@@ -22,6 +22,12 @@ def controller_assumption_table(path: str) -> str:
     return _table([p for p in load_controller(path).provenance if p.kind == "assumed"])
 
 
+def spec_assumption_table(path: str) -> str:
+    """Markdown table of every ``assumed`` entry of a tuning specification."""
+    from shfes_opt.tuning.spec import load_spec
+    return _table([p for p in load_spec(path).provenance if p.kind == "assumed"])
+
+
 def _table(entries: list) -> str:
     rows = ["| key | value | reason |", "|---|---|---|"]
     for p in entries:
@@ -33,11 +39,14 @@ def _table(entries: list) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``assumptions [MODEL]`` prints the model's table; ``assumptions --controller FILE`` a controller's."""
+    """``assumptions [MODEL]`` prints the model's table; ``--controller FILE`` a controller's; ``--spec FILE``
+    a tuning specification's."""
     args = sys.argv[1:] if argv is None else argv
     try:
         if args[:1] == ["--controller"] and len(args) == 2:
             print(controller_assumption_table(args[1]))
+        elif args[:1] == ["--spec"] and len(args) == 2:
+            print(spec_assumption_table(args[1]))
         else:
             print(assumption_table(*args[:1]))
     except ModelError as exc:
