@@ -100,9 +100,10 @@ def speed_grid(from_rpm: float, to_rpm: float, step_rpm: float) -> np.ndarray:
     return np.linspace(from_rpm, to_rpm, max(n, 2)) if to_rpm > from_rpm else np.array([float(from_rpm)])
 
 
-def check(cl: ClosedLoop, speeds_rpm: np.ndarray, floors: Floors, theta: np.ndarray | None = None,
+def check(cl: ClosedLoop, speeds_rpm: np.ndarray, floors: Floors, theta=None,
           n_freq: int = 400) -> CheckResult:
-    """Check every floor at every speed of ``speeds_rpm`` [rpm]."""
+    """Check every floor at every speed of ``speeds_rpm`` [rpm]; ``theta`` is the tuning vector (default: the
+    controller's own) or a function of the speed [rpm] returning it (a gain schedule)."""
     ch = cl.plant.model.amplifier.channels()
     v_lim = np.array([c.voltage_limit_v for c in ch]) * (1 - floors.headroom)
     i_lim = np.array([c.current_limit_a for c in ch]) * (1 - floors.headroom)
@@ -113,7 +114,8 @@ def check(cl: ClosedLoop, speeds_rpm: np.ndarray, floors: Floors, theta: np.ndar
              "sensitivity_peak": np.nan, "voltage_fraction": np.nan, "current_fraction": np.nan}
     on = floors.checks
     for rpm in speeds_rpm:
-        m = speed_metrics(cl, rpm, theta, f_cap_hz=floors.f_cap_hz, n_freq=n_freq, exact=floors.exact_eddy,
+        th = theta(rpm) if callable(theta) else theta          # a gain schedule: theta as a function of speed
+        m = speed_metrics(cl, rpm, th, f_cap_hz=floors.f_cap_hz, n_freq=n_freq, exact=floors.exact_eddy,
                           steady=bool({"zone", "headroom"} & set(on)))
         worst["max_real_part"] = max(worst["max_real_part"], m.max_real_part)
         worst["min_damping_ratio"] = min(worst["min_damping_ratio"], m.min_damping_ratio)

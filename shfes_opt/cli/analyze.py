@@ -21,6 +21,8 @@ def _parser() -> argparse.ArgumentParser:
     what = p.add_mutually_exclusive_group(required=True)
     what.add_argument("--open-loop", action="store_true", help="analyse the open-loop plant")
     what.add_argument("--controller", metavar="FILE", help="analyse the closed loop with this controller (TOML)")
+    what.add_argument("--schedule", metavar="FILE",
+                      help="analyse the closed loop with a gain schedule (schedule.json) at --speed")
     p.add_argument("--speed", type=float, default=0.0, help="spin speed [rpm] (default 0)")
     p.add_argument("--sweep", metavar="FROM:TO:STEP",
                    help="closed-loop sweep over speeds [rpm], e.g. 0:5000:50 (needs --controller and --out)")
@@ -77,6 +79,13 @@ def main(argv: list[str] | None = None) -> int:
         if args.eddy_order is not None and not 1 <= args.eddy_order <= MAX_EDDY_ORDER:
             raise UsageError(f"--eddy-order = {args.eddy_order}: must be in 1..{MAX_EDDY_ORDER}")
         model, controller = load_inputs(args.model, args.controller, overrides)
+        theta = None
+        if args.schedule:
+            if args.sweep:
+                raise UsageError("--sweep takes --controller, not --schedule (shfes-check FILE checks a schedule)")
+            from shfes_opt.tuning.schedule import load_schedule
+            sched = load_schedule(args.schedule)
+            controller, theta = sched.structure, sched.theta(args.speed)
         if args.eddy_order is not None:
             model = model.with_eddy_order(args.eddy_order)
     except (ModelError, UsageError) as exc:
@@ -87,10 +96,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     from shfes_opt.parallel import single_blas_thread
     with single_blas_thread():
-        return _run(args, model, controller, speeds)
+        return _run(args, model, controller, speeds, theta)
 
 
-def _run(args, model, controller, speeds) -> int:
+def _run(args, model, controller, speeds, theta=None) -> int:
     from shfes_opt.plant import build_plant
     try:
         plant = build_plant(model)
@@ -116,7 +125,7 @@ def _run(args, model, controller, speeds) -> int:
               f"min damping {summary['worst_min_damping_ratio']:.4g} at {summary['worst_min_damping_speed_rpm']:g} "
               f"rpm; files in {args.out}")
         return 0
-    result = analyze(cl, args.speed)
+    result = analyze(cl, args.speed, theta)
     if args.json:
         out = result.to_json()
         out["controller"] = {"name": controller.name, "path": controller.path, "sha256": controller.sha256}

@@ -20,7 +20,9 @@ from shfes_opt.parallel import single_blas_thread
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="shfes-check", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("files", nargs="+", metavar="FILE", help="controller file(s) (TOML)")
+    p.add_argument("files", nargs="+", metavar="FILE",
+                   help="controller file(s) (TOML) or gain schedule(s) (schedule.json, checked with the "
+                        "interpolated gains at every speed)")
     p.add_argument("--model", default=str(DEFAULT_MODEL), help="plant description [default: %(default)s]")
     p.add_argument("--from", dest="from_rpm", type=float, help="lowest speed [rpm] (default 2500)")
     p.add_argument("--to", dest="to_rpm", type=float, help="highest speed [rpm] (default 5000)")
@@ -42,7 +44,6 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     from shfes_opt.check import Floors, check, speed_grid
     from shfes_opt.closedloop import build_closed_loop
-    from shfes_opt.control.controller import load_controller
     from shfes_opt.model import load_model
     from shfes_opt.plant import build_plant
     try:
@@ -51,9 +52,9 @@ def main(argv: list[str] | None = None) -> int:
         model = load_model(args.model)
         if args.eddy_order is not None:
             model = model.with_eddy_order(args.eddy_order)
-        controllers = [load_controller(f) for f in args.files]
         jobs = []
-        for c in controllers:
+        for f in args.files:
+            c, theta = _load(f)
             claims = c.claims if args.claimed else {}
             if args.claimed and not claims:
                 raise ValueError(f"{c.path}: --claimed but the file has no [claims] table")
@@ -66,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
             if not (0 <= lo <= hi) or not (0 <= floors.headroom < 1) or not (0 <= floors.min_damping < 1):
                 raise ValueError(f"{c.path}: range {lo:g}..{hi:g} rpm, min damping {floors.min_damping:g} or "
                                  f"headroom {floors.headroom:g} out of bounds")
-            jobs.append((c, speed_grid(lo, hi, args.step), floors))
+            jobs.append((c, speed_grid(lo, hi, args.step), floors, theta))
     except (ModelError, ValueError) as exc:
         print(f"shfes-check: {exc}", file=sys.stderr)
         return 2
@@ -76,10 +77,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"shfes-check: {args.model}: {exc}", file=sys.stderr)
         return 2
     status = 0
-    for c, speeds, floors in jobs:
+    for c, speeds, floors, theta in jobs:
         t0 = time.perf_counter()
         with single_blas_thread():
-            result = check(build_closed_loop(plant, c), speeds, floors)
+            result = check(build_closed_loop(plant, c), speeds, floors, theta=theta)
         exact = (f" (exact eddy {result.worst['exact_eddy_max_real_part']:.4g})" if floors.exact_eddy else "")
         head = (f"{c.path}: {speeds.size} speeds {speeds[0]:g}..{speeds[-1]:g} rpm; floors: {floors.describe()}"
                 f"{' (claimed)' if args.claimed else ''}; {time.perf_counter() - t0:.1f} s; worst: max Re "
@@ -95,6 +96,18 @@ def main(argv: list[str] | None = None) -> int:
             print("FAIL")
             status = 1
     return status
+
+
+def _load(path: str):
+    """A controller file, or a gain schedule (``schedule.json``): (controller, theta or a function of speed)."""
+    import dataclasses
+    from shfes_opt.control.controller import load_controller
+    if path.endswith(".json"):
+        from shfes_opt.tuning.schedule import load_schedule
+        sched = load_schedule(path)
+        structure = dataclasses.replace(sched.structure, path=path, claims=sched.meta.get("claims", {}))
+        return structure, sched.theta
+    return load_controller(path), None
 
 
 def _num(x: float, fmt: str) -> str:

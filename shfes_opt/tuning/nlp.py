@@ -13,6 +13,7 @@ Second derivatives of eigenvalues are not formed: IPOPT runs with its limited-me
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from dataclasses import dataclass, field
@@ -46,6 +47,7 @@ class TuningProblem:
     theta0: np.ndarray
     free: np.ndarray                         # indices of the free variables in theta
     names: list[str] = field(default_factory=list)
+    theta_ref: np.ndarray | None = None      # what the log bounds are factors of (the spec's start)
     _cache: dict = field(default_factory=dict, repr=False)
     n_evals: int = 0
 
@@ -64,7 +66,24 @@ class TuningProblem:
         prob.names = [f"{s.label}: {n}" for s in scenarios for g in spec.goals for n in g.names()]
         return prob
 
+    def retarget(self, speeds_rpm: tuple[float, ...], theta0: np.ndarray) -> "TuningProblem":
+        """The same plants and goals at other design speeds, started (and pulled, by the gain-change weight)
+        at ``theta0``: the loops and their Jacobians are reused (a gain schedule tunes one speed after another)."""
+        loops = {}
+        for sc in self.scenarios:
+            loops.setdefault(sc.label.rsplit(" @ ", 1)[0], (sc.cl, sc.deriv))
+        scenarios = [Scenario(f"{label} @ {rpm:g} rpm", rpm, cl, deriv)
+                     for label, (cl, deriv) in loops.items() for rpm in speeds_rpm]
+        spec = dataclasses.replace(self.spec, speeds_rpm=tuple(speeds_rpm))
+        prob = TuningProblem(spec, scenarios, np.asarray(theta0, float).copy(), self.free, theta_ref=self.ref)
+        prob.names = [f"{s.label}: {n}" for s in scenarios for g in spec.goals for n in g.names()]
+        return prob
+
     # ---- variables --------------------------------------------------------------------------------------
+    @property
+    def ref(self) -> np.ndarray:
+        return self.theta0 if self.theta_ref is None else self.theta_ref
+
     @property
     def nx(self) -> int:
         return len(self.spec.variables) + 1
@@ -83,9 +102,10 @@ class TuningProblem:
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         lo, hi = [], []
         for i, v in zip(self.free, self.spec.variables):
-            if v.log:
-                lo.append(np.log(v.lo))
-                hi.append(np.log(v.hi))
+            if v.log:                       # factors of the reference, in z about theta0
+                shift = np.log(self.ref[i] / self.theta0[i])
+                lo.append(np.log(v.lo) + shift)
+                hi.append(np.log(v.hi) + shift)
             else:
                 lo.append((v.lo - self.theta0[i]) / v.unit)
                 hi.append((v.hi - self.theta0[i]) / v.unit)

@@ -1,0 +1,82 @@
+"""Gain schedules: interpolation between two design points (geometric for positive parameters, arithmetic for
+signed ones, held outside the range), the file round trip, shfes-check and shfes-analyze on a schedule, and bad
+schedule files refused in one line."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from shfes_opt.cli.analyze import main as analyze_main
+from shfes_opt.cli.check import main as check_main
+from shfes_opt.control.controller import load_controller
+from shfes_opt.tuning.result import to_json
+from shfes_opt.tuning.schedule import GainSchedule, load_schedule
+
+ROOT = Path(__file__).resolve().parent.parent
+TUNED = ROOT / "results" / "tune-5000" / "controller.toml"
+
+
+def _write(tmp_path: Path, sched: GainSchedule, claims: dict | None = None) -> Path:
+    shutil.copy(sched.structure.path, tmp_path / "structure.toml")
+    body = dict(sched.to_json(), structure_file="structure.toml")
+    if claims:
+        body["claims"] = claims
+    p = tmp_path / "schedule.json"
+    p.write_bytes(to_json(body))
+    return p
+
+
+def test_interpolation_between_two_design_points(tmp_path):
+    ctrl = load_controller(TUNED)
+    a = ctrl.pack()
+    b = a.copy()
+    names = ctrl.parameter_names()
+    i_p, i_x = names.index("tilt.p"), names.index("cross.d")
+    b[i_p] = a[i_p] * 4.0
+    b[i_x] = -a[i_x]                                   # signed: interpolated as a value, not a logarithm
+    sched = GainSchedule.from_designs(ctrl, [4000.0, 5000.0], [a, b])
+    mid = sched.theta(4500.0)
+    assert mid[i_p] == pytest.approx(2.0 * a[i_p], rel=1e-12)          # geometric mean of a and 4a
+    assert mid[i_x] == pytest.approx(0.0, abs=1e-12)                   # arithmetic mean of x and -x
+    assert sched.theta(4250.0)[i_p] == pytest.approx(np.sqrt(2.0) * a[i_p], rel=1e-12)
+    np.testing.assert_array_equal(sched.theta(3000.0), a)              # held below the range
+    np.testing.assert_array_equal(sched.theta(6000.0), b)
+    back = load_schedule(_write(tmp_path, sched))
+    for rpm in np.linspace(3900, 5100, 13):
+        np.testing.assert_allclose(back.theta(rpm), sched.theta(rpm), rtol=1e-15)
+
+
+def test_check_of_a_constant_schedule_matches_the_controller(tmp_path, capsys):
+    ctrl = load_controller(TUNED)
+    sched = GainSchedule.from_designs(ctrl, [4750.0, 5250.0], [ctrl.pack(), ctrl.pack()])
+    path = _write(tmp_path, sched, claims=dict(ctrl.claims))
+    assert check_main([str(path), "--claimed", "--step", "10"]) == 0
+    out_s = capsys.readouterr().out
+    assert check_main([str(TUNED), "--claimed", "--step", "10"]) == 0
+    out_c = capsys.readouterr().out
+    tail = lambda s: s.split("; worst: ")[1]  # noqa: E731
+    assert tail(out_s.splitlines()[0]) == tail(out_c.splitlines()[0])
+    assert analyze_main(["--schedule", str(path), "--speed", "5000", "--json"]) == 0
+    a = json.loads(capsys.readouterr().out)
+    assert analyze_main(["--controller", str(TUNED), "--speed", "5000", "--json"]) == 0
+    b = json.loads(capsys.readouterr().out)
+    np.testing.assert_allclose(np.array(a["poles"]), np.array(b["poles"]), rtol=1e-12, atol=1e-9)  # exp(log x)
+
+
+@pytest.mark.parametrize("key, value", [("kind", "something else"), ("design_speeds_rpm", [5000.0, 4000.0]),
+                                        ("theta", [[1.0, 2.0]]), ("parameters", ["tilt.p"])])
+def test_bad_schedule_is_refused_in_one_line(tmp_path, capsys, key, value):
+    ctrl = load_controller(TUNED)
+    sched = GainSchedule.from_designs(ctrl, [4000.0, 5000.0], [ctrl.pack(), ctrl.pack()])
+    path = _write(tmp_path, sched)
+    body = json.loads(path.read_text())
+    body[key] = value
+    path.write_text(json.dumps(body))
+    assert check_main([str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and key in err[0]
