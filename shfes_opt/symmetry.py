@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from shfes_opt.analysis.modal import SYMMETRY_RTOL, SymmetryBasis
+from shfes_opt.analysis.modal import SYMMETRY_RTOL, SymmetryBasis, commutes
 from shfes_opt.closedloop import ClosedLoop
 from shfes_opt.components.bearing import AXIS_GROUPS
 
@@ -113,7 +113,7 @@ class QuarterTurn:
     def commutes(self, a: np.ndarray, rtol: float = SYMMETRY_RTOL) -> bool:
         """``S A = A S`` row by row to ``rtol`` of the largest entry of the rows compared."""
         if self.perm is None:
-            return SymmetryBasis.commutes(None, self.matrix, a)
+            return commutes(self.matrix, a, rtol)
         sa = self.sign[:, None] * a[self.perm, :]
         inv = np.empty_like(self.perm)
         inv[self.perm] = np.arange(self.perm.size)

@@ -109,3 +109,24 @@ def test_describe_mode_reads_the_whirl_from_the_eigenvector(cl_mimo, model):
         assert float(where.split()[0]) == pytest.approx(abs(lam[k].imag) / (2 * np.pi), rel=1e-3)
     assert describe_mode(cl_mimo, form, lam[nut])[0] == "tilt forward whirl"
     assert describe_mode(cl_mimo, form, lam[prec])[0] == "tilt backward whirl"
+
+
+def test_commutation_check_with_a_general_and_a_permutation_operator():
+    """The signed-permutation fast path and the general (sparse-matrix) path give the same verdicts: the
+    quarter turn of two lateral pairs, and the same turn in a basis that mixes the pairs (no longer a signed
+    permutation)."""
+    from shfes_opt.symmetry import QuarterTurn
+    j = np.array([[0.0, -1.0], [1.0, 0.0]])
+    s0 = np.kron(np.eye(2), j)
+    a0 = np.zeros((4, 4))
+    a0[:2, :2], a0[2:, 2:] = 2 * np.eye(2) + 3 * j, np.eye(2) + 0.5 * j        # polynomials in J commute
+    for angle, fast in ((0.0, True), (0.3, False)):
+        q = np.eye(4)
+        q[[0, 0, 2, 2], [0, 2, 0, 2]] = np.cos(angle), -np.sin(angle), np.sin(angle), np.cos(angle)
+        s, a = q @ s0 @ q.T, q @ a0 @ q.T
+        turn = QuarterTurn.of(s)
+        assert (turn.perm is not None) == fast
+        assert turn.commutes(a)
+        b = a.copy()
+        b[0, 0] += 1e-6
+        assert not turn.commutes(b)

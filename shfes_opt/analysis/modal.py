@@ -31,6 +31,14 @@ from scipy.sparse.csgraph import connected_components
 SYMMETRY_RTOL = 1e-9
 
 
+def commutes(s_op, a: np.ndarray, rtol: float = SYMMETRY_RTOL) -> bool:
+    """Whether ``s_op a = a s_op`` row by row to ``rtol``, relative to the largest entry of the rows being
+    compared (the loop's rows span 20 decades); ``s_op`` dense or sparse."""
+    diff = np.abs(np.asarray(s_op @ a) - np.asarray(a @ s_op)).max(axis=1)
+    row = np.abs(a).max(axis=1)
+    return bool(np.all(diff <= rtol * (np.asarray(abs(s_op) @ row) + row) + 1e-300))
+
+
 @dataclass(frozen=True)
 class SymmetryBasis:
     """Unitary basis adapted to the eigenspaces of an orthogonal ``S`` with ``S^4 = I``.
@@ -105,13 +113,6 @@ class SymmetryBasis:
         if m_total != n:
             raise ValueError(f"SymmetryBasis: eigenspaces of S have {m_total} dimensions, not {n}")
         return cls(n, tuple(blocks))
-
-    def commutes(self, s_op, a: np.ndarray) -> bool:
-        """Whether ``s_op a = a s_op`` row by row to :data:`SYMMETRY_RTOL`, relative to the largest entry of the
-        rows being compared (the loop's rows span 20 decades); ``s_op`` dense or sparse."""
-        diff = np.abs(np.asarray(s_op @ a) - np.asarray(a @ s_op)).max(axis=1)
-        row = np.abs(a).max(axis=1)
-        return bool(np.all(diff <= SYMMETRY_RTOL * (np.asarray(abs(s_op) @ row) + row) + 1e-300))
 
     def split(self, a: np.ndarray) -> list[np.ndarray]:
         """The blocks ``U^H A U`` of a matrix that commutes with the symmetry."""
