@@ -24,8 +24,11 @@ equation. Near a simple fitted root lambda with residue c b^T of H (matrix deter
     s - lambda - b^T (I - dF(s) H'(s))^-1 dF(s) c = 0,       H' = H - c b^T / (s - lambda),
 
 started at lambda and solved to machine precision; a root that the eddy channel cannot see (c b^T = 0)
-is its own exact root. Real roots on the fractional model's branch cut (the fit's stand-ins for the cut)
-have no exact counterpart and are left out; the count above covers them.
+is its own exact root. Roots damped more than :data:`REFINE_MAX_DAMPING` (0.9) are not refined: no floor
+binds there, and the nearly real ones are the fit's stand-ins for the fractional model's branch cut, which
+have no exact counterpart (Newton walks them onto the cut); the count above covers them all. The reported
+exact maximum real part is therefore over the isolated roots: the cut itself reaches the origin (the
+fractional response relaxes with a power-law tail, not an exponential).
 """
 
 from __future__ import annotations

@@ -29,3 +29,13 @@ def write_bytes_atomic(path: str | Path, blob: bytes) -> None:
         except FileNotFoundError:
             pass
         raise
+
+
+def project_path(path: str | Path) -> str:
+    """``path`` relative to the project root when it lies inside it (so that two clones record the same),
+    else as given."""
+    root = Path(__file__).resolve().parents[1]
+    try:
+        return Path(path).resolve().relative_to(root).as_posix()
+    except ValueError:
+        return str(path)

@@ -131,6 +131,8 @@ class ModelParams:
             return obj
         out = conv(self)
         out["provenance"] = [dataclasses.asdict(p) for p in self.provenance]
+        from shfes_opt.io import project_path
+        out["path"] = project_path(self.path)
         return out
 
     def save_resolved(self, path: str | Path) -> None:

@@ -59,7 +59,9 @@ class GainSchedule:
         return self.structure.unpack(self.theta(rpm))
 
     def to_json(self) -> dict:
-        return dict(self.meta, kind=KIND, structure=str(self.structure.path), structure_sha256=self.structure.sha256,
+        from shfes_opt.io import project_path
+        return dict(self.meta, kind=KIND, structure=project_path(self.structure.path),
+                    structure_sha256=self.structure.sha256,
                     parameters=self.structure.parameter_names(), log=[bool(b) for b in self.log],
                     design_speeds_rpm=[float(s) for s in self.design_rpm],
                     theta=[[float(v) for v in row] for row in self.thetas],
