@@ -12,7 +12,8 @@ Figures (default model, MIMO baseline, BLAS pinned to one thread by threadpoolct
    exact-eddy verification), timed on 21 of the 501 speeds and scaled to 501 (it would take minutes).
 3. the exact-eddy verification at 5000 rpm (argument-principle count and Newton refinement);
 4. the diagonal sensitivity (5 axes, 2000 frequencies, 5000 rpm) as modal sums over the symmetry blocks,
-   against the previous ``FrequencyEvaluator`` (one dense eigendecomposition) and a dense solve per frequency.
+   against the previous ``FrequencyEvaluator`` (one dense eigendecomposition), a dense solve per frequency and
+   python-control's ``frequency_response``.
 
     python benchmarks/bench_check.py [--repeats 5]
 """
@@ -25,6 +26,7 @@ import time
 import warnings
 from pathlib import Path
 
+import control
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -123,11 +125,16 @@ def main(argv: list[str] | None = None) -> int:
         eye = np.eye(a.shape[0])
         h_dense = np.array([np.diag(c @ np.linalg.solve(1j * wk * eye - a, b) + dd) for wk in w])
         t_dense = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        h_pc = np.moveaxis(control.frequency_response(control.ss(a, b, c, dd), w).complex, -1, 0)
+        t_pc = time.perf_counter() - t0
         err = np.abs(h_modal - h_dense).max() / np.abs(h_dense).max()
         print("4. diagonal sensitivity, 5 axes x 2000 frequencies at 5000 rpm")
         print(f"   modal sums (incl. the modal form)        {t_modal * 1e3:7.1f} ms  (max rel. diff. to dense {err:.1e})")
         print(f"   previous FrequencyEvaluator              {t_fe * 1e3:7.1f} ms  ({t_fe / t_modal:.0f}x slower)")
         print(f"   dense solve per frequency, once          {t_dense * 1e3:7.1f} ms  ({t_dense / t_modal:.0f}x slower)")
+        print(f"   python-control frequency_response, once  {t_pc * 1e3:7.1f} ms  ({t_pc / t_modal:.0f}x slower; "
+              f"max rel. diff. to dense {np.abs(np.einsum('skk->sk', h_pc) - h_dense).max() / np.abs(h_dense).max():.1e})")
     return 0
 
 
