@@ -248,3 +248,21 @@ def test_committed_tune_result_was_made_from_the_committed_files():
     ctrl = load_controller(root / "results" / "tune-5000" / "controller.toml")
     assert (ctrl.claims["from_rpm"], ctrl.claims["to_rpm"]) == tuple(rep["verification"]["band_rpm"])
     assert rep["verification"]["passed"] and rep["worst_sensitivity_peak"] <= 3.0
+
+
+def test_tuned_verdict_survives_refining_the_model(model, capsys):
+    """The committed tuned controller over its claimed band with fit orders 6 and 12 (fitted and exact eddy),
+    and at its design speeds with the full 144-DOF housing."""
+    from shfes_opt.analysis.closed import speed_metrics
+    from shfes_opt.cli.check import main as check_main
+    from shfes_opt.plant import build_plant
+    path = TUNING.parent / "results" / "tune-5000" / "controller.toml"
+    for order in ("6", "12"):
+        assert check_main([str(path), "--claimed", "--eddy-order", order]) == 0
+    capsys.readouterr()
+    ctrl = load_controller(path)
+    cl = build_closed_loop(build_plant(model.with_options(housing="full")), ctrl)
+    for rpm in (4750.0, 5000.0, 5250.0):
+        m = speed_metrics(cl, rpm, exact=True)
+        assert m.exact.unstable_count == 0 and m.min_damping_ratio >= ctrl.claims["min_damping"]
+        assert max(p.peak_abs for p in m.peaks) <= 3.0
