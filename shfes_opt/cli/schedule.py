@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shfes_opt.cli.tune import DEFAULT_SPEC
+from shfes_opt.cli.tune import SCHEDULE_SPEC
 from shfes_opt.model import DEFAULT_MODEL
 from shfes_opt.params import ModelError
 
@@ -35,7 +35,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--from", dest="lo", type=float, default=2500.0, help="lowest design speed [rpm] (2500)")
     p.add_argument("--to", dest="hi", type=float, default=5000.0, help="highest design speed [rpm] (5000)")
     p.add_argument("--step", type=float, default=250.0, help="design-speed step [rpm] (250)")
-    p.add_argument("--spec", default=str(DEFAULT_SPEC), help="tuning specification [default: %(default)s]")
+    p.add_argument("--spec", default=str(SCHEDULE_SPEC), help="tuning specification [default: %(default)s]")
     p.add_argument("--model", default=str(DEFAULT_MODEL), help="plant description")
     p.add_argument("--out", metavar="DIR", help="result folder (default: results/schedule-FROM-TO)")
     p.add_argument("--jobs", type=int, default=1, help="processes for the design points below the top (1)")

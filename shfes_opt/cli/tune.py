@@ -18,6 +18,7 @@ from shfes_opt.model import DEFAULT_MODEL
 from shfes_opt.params import ModelError
 
 DEFAULT_SPEC = Path(__file__).resolve().parents[2] / "tuning" / "full-speed.toml"
+SCHEDULE_SPEC = Path(__file__).resolve().parents[2] / "tuning" / "schedule.toml"
 
 
 def _parser() -> argparse.ArgumentParser:

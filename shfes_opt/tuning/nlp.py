@@ -144,10 +144,17 @@ def scenario_eval(sc: Scenario, theta: np.ndarray) -> ScenarioEval:
                         sc.deriv(sc.speed_rpm * RPM, theta), len(theta))
 
 
+#: Trial points whose damping, decay or headroom constraints exceed this (or twice the start's worst) are
+#: reported to IPOPT as evaluation errors, so that its line search backs off instead of stepping deep into
+#: unstable loops (decay row 5: a pole at Re = +2 1/s with the default 0.5 1/s rate): a crude trust region.
+GUARD = 5.0
+
+
 class _Constraints(ca.Callback):
-    def __init__(self, prob: TuningProblem, ng: int):
+    def __init__(self, prob: TuningProblem, ng: int, guard: float = np.inf):
         ca.Callback.__init__(self)
-        self.prob, self.ng = prob, ng
+        self.prob, self.ng, self.guard = prob, ng, guard
+        self.mask = ~sens_mask(prob)
         self.construct("tuning_constraints", {"enable_fd": False})
 
     def get_n_in(self):
@@ -163,7 +170,10 @@ class _Constraints(ca.Callback):
         return ca.Sparsity.dense(self.ng, 1)
 
     def eval(self, arg):
-        return [ca.DM(self.prob.evaluate(np.asarray(arg[0], float).ravel())[0])]
+        g = self.prob.evaluate(np.asarray(arg[0], float).ravel())[0]
+        if self.mask.any() and g[self.mask].max() > self.guard:
+            return [ca.DM(np.full(g.size, np.nan))]
+        return [ca.DM(g)]
 
     def has_jacobian(self):
         return True
@@ -259,7 +269,9 @@ def solve(prob: TuningProblem, *, stream=sys.stderr, max_iter: int | None = None
     ng = g0.size
     lbx, ubx = prob.bounds()
     x0[-1] = min(max(worst, lbx[-1]), ubx[-1])
-    cons = _Constraints(prob, ng)
+    other = ~sens_mask(prob)
+    guard = max(GUARD, 2.0 * float(g0[other].max())) if other.any() else np.inf
+    cons = _Constraints(prob, ng, guard)
     x = ca.MX.sym("x", prob.nx)
     w = prob.spec.gain_change_weight
     f = x[-1] + w * ca.sumsqr(x[:-1])
@@ -268,7 +280,8 @@ def solve(prob: TuningProblem, *, stream=sys.stderr, max_iter: int | None = None
     # short of two damping floors; with the default it converges with every constraint met to 1e-8)
     opts = {"ipopt.hessian_approximation": "limited-memory", "ipopt.max_iter": max_iter or prob.spec.max_iter,
             "ipopt.tol": 1e-5, "ipopt.acceptable_tol": 1e-3, "ipopt.print_level": 0, "print_time": False,
-            "ipopt.sb": "yes", "iteration_callback": progress, "ipopt.mu_strategy": "adaptive"}
+            "ipopt.sb": "yes", "iteration_callback": progress, "ipopt.mu_strategy": "adaptive",
+            "show_eval_warnings": False}
     solver = ca.nlpsol("tune", "ipopt", {"x": x, "f": f, "g": cons(x)}, opts)
     res = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=-np.inf, ubg=0.0)
     stats = solver.stats()
