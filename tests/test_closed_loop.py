@@ -105,6 +105,7 @@ def test_cli_closed_loop_json(capsys):
     assert analyze_main(["--speed", "5000", "--controller", str(TUNING / "baseline-siso.toml"), "--json"]) == 0
     siso = json.loads(capsys.readouterr().out)
     assert siso["unstable_count"] >= 1 and siso["max_real_part"] > 0
+    assert siso["amplifier_voltage_amplitude_v"] is None and siso["steady_state"].startswith("none")
     assert analyze_main(["--speed", "5000", "--controller", str(TUNING / "baseline-mimo.toml"), "--json"]) == 0
     mimo = json.loads(capsys.readouterr().out)
     assert mimo["unstable_count"] == 0

@@ -120,8 +120,16 @@ class ClosedLoopAnalysis:
         return [{"re": float(self.poles[i].real), "im": float(self.poles[i].imag),
                  "f_hz": float(abs(self.poles[i]) / (2 * np.pi)), "zeta": float(self.damping[i])} for i in order]
 
+    @property
+    def steady(self) -> bool:
+        """Whether the loop has a steady state (stable, fitted and, where verified, exact)."""
+        return self.unstable_count == 0 and (self.exact is None or self.exact.unstable_count == 0)
+
     def to_json(self) -> dict:
         h = self.harmonic.amplitude
+
+        def amp(name):    # an unstable loop has no steady state: null, with the reason beside
+            return dict(zip(AXES, map(float, h[name]))) if self.steady else None
         return {
             "speed_rpm": self.speed_rpm,
             "poles": [[float(p.real), float(p.imag)] for p in self.poles],
@@ -135,11 +143,13 @@ class ClosedLoopAnalysis:
                                                    "zone": zone(p.peak_abs), "f_hz": _num(p.f_peak_hz)}
                                  for p in self.sensitivity},
             "margins": {AXES[k]: m.to_dict() for k, m in enumerate(self.margins)},
-            "amplifier_voltage_amplitude_v": dict(zip(AXES, map(float, h["v_amp"]))),
-            "amplifier_current_amplitude_a": dict(zip(AXES, map(float, h["i_coil"]))),
-            "controller_output_amplitude_v": dict(zip(AXES, map(float, h["v_cmd"]))),
-            "rotor_vibration_amplitude": dict(zip(AXES, map(float, h["q_rotor"]))),
-            "stator_vibration_amplitude": dict(zip(AXES, map(float, h["q_bearing"]))),
+            "steady_state": "harmonic response under runout and imbalance" if self.steady else
+                            "none: the loop is unstable, so it has no steady harmonic response",
+            "amplifier_voltage_amplitude_v": amp("v_amp"),
+            "amplifier_current_amplitude_a": amp("i_coil"),
+            "controller_output_amplitude_v": amp("v_cmd"),
+            "rotor_vibration_amplitude": amp("q_rotor"),
+            "stator_vibration_amplitude": amp("q_bearing"),
             "voltage_limit_v": dict(zip(AXES, map(float, self.voltage_limit_v))),
             "current_limit_a": dict(zip(AXES, map(float, self.current_limit_a))),
         }
@@ -165,9 +175,10 @@ class ClosedLoopAnalysis:
             s, m = j["sensitivity_peak"][a], self.margins[k]
             p = self.sensitivity[k]
             gm_lo = f"{m.gm_lower:6.3f}" if m.gm_lower > 0 else "  none"      # no lower limit on the gain
+            amps = (f"{j['amplifier_voltage_amplitude_v'][a]:8.3f} {j['amplifier_current_amplitude_a'][a]:8.4f}"
+                    if self.steady else f"{'n/a':>8s} {'n/a':>8s}")
             lines.append(f"{a:8s} {p.peak_abs:7.3f} {p.peak_db:6.2f}    {s['zone']} {p.f_peak_hz:8.2f} "
-                         f"{gm_lo} {m.gm_upper:6.2f} {m.pm_deg:7.1f} "
-                         f"{j['amplifier_voltage_amplitude_v'][a]:8.3f} {j['amplifier_current_amplitude_a'][a]:8.4f}")
+                         f"{gm_lo} {m.gm_upper:6.2f} {m.pm_deg:7.1f} {amps}")
         return "\n".join(lines)
 
     def save(self, folder: str | Path) -> None:
