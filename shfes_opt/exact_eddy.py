@@ -40,7 +40,7 @@ import numpy as np
 from shfes_opt.analysis.modal import ModalForm, ModalTransfer
 from shfes_opt.closedloop import LinearClosedLoop
 from shfes_opt.components.bearing import AXIS_GROUPS
-from shfes_opt.components.eddy import EddyFit
+from shfes_opt.components.eddy import EddyFit, model_response
 
 #: Phase step [rad] between neighbouring samples of chi below which the count trusts the principal value.
 MAX_PHASE_STEP = 0.5
@@ -74,26 +74,9 @@ class EddyDifference:
     def __call__(self, s: np.ndarray) -> np.ndarray:
         """dF at complex points ``s``, shape ``(len(s), 5)``."""
         s = np.atleast_1d(np.asarray(s, complex))
-        cols = [exact_response(kind, par, s) - ((res / (s[:, None] - lam)).sum(axis=1) + d)
+        cols = [model_response(kind, par, s) - ((res / (s[:, None] - lam)).sum(axis=1) + d)
                 for kind, par, lam, res, d in self._data]
         return np.stack(cols, axis=1)[:, self._axis]
-
-
-def exact_response(kind: str, par: dict, s: np.ndarray) -> np.ndarray:
-    """The non-rational eddy response F(s) of ``kind`` with calibrated parameters ``par`` at complex ``s``
-    [1/s] (principal branches): see :func:`shfes_opt.components.eddy.target_response` on the axis."""
-    s = np.asarray(s, complex)
-    if kind == "none":
-        return np.ones_like(s)
-    if kind == "fractional":
-        return 1.0 / (1.0 + (s / (2 * np.pi * par["fc_hz"])) ** par["alpha"])
-    z = np.sqrt(s * par["tau_s"])
-    small = np.abs(z) < 1e-3
-    out = np.empty_like(z)
-    z2 = z[small] ** 2
-    out[small] = 1.0 - z2 / 3.0 + 2.0 * z2**2 / 15.0
-    out[~small] = np.tanh(z[~small]) / z[~small]
-    return out
 
 
 @dataclass(frozen=True)

@@ -21,10 +21,6 @@ from shfes_opt.analysis.modal import SYMMETRY_RTOL, SymmetryBasis, commutes
 from shfes_opt.closedloop import ClosedLoop
 from shfes_opt.components.bearing import AXIS_GROUPS
 
-#: The quarter turn on the five bearing coordinates [theta_x, theta_y, x, y, z].
-QUARTER_TURN_5 = np.array([[0, -1, 0, 0, 0], [1, 0, 0, 0, 0], [0, 0, 0, -1, 0], [0, 0, 1, 0, 0], [0, 0, 0, 0, 1.0]])
-
-
 def _per_axis(sizes: list[int]) -> np.ndarray:
     """The quarter turn on five consecutive per-axis blocks of the given sizes (x and y blocks of equal size)."""
     if sizes[0] != sizes[1] or sizes[2] != sizes[3]:

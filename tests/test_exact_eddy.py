@@ -14,19 +14,11 @@ from shfes_opt.analysis.closed import modal_form_of, speed_metrics
 from shfes_opt.analysis.modal import modal_form
 from shfes_opt.closedloop import LIN_INPUTS, LIN_OUTPUTS, LinearClosedLoop, build_closed_loop
 from shfes_opt.components.eddy import fit_eddy, target_response
-from shfes_opt.exact_eddy import EddyDifference, exact_response, verify
+from shfes_opt.exact_eddy import EddyDifference, verify
 from shfes_opt.model import RPM
 from shfes_opt.plant import build_plant
 
 W5000 = 5000 * RPM
-
-
-def test_exact_response_matches_the_target_on_the_axis(model):
-    f = np.geomspace(0.1, 5000, 50)
-    for g in ("tilt", "radial"):
-        fit = fit_eddy(model.bearing.eddy(g))
-        got = exact_response(fit.kind, fit.params.model_parameters(), 2j * np.pi * f)
-        np.testing.assert_allclose(got, target_response(fit.params, f), rtol=1e-13)
 
 
 def _oscillator(fit, w0: float, c: float, g: float) -> LinearClosedLoop:
@@ -63,7 +55,8 @@ def test_closed_form_oscillator(model, c, expect_unstable):
 
     def char(z):
         s = z[0] + 1j * z[1]
-        v = s**2 + c * s + w0**2 - g * s * exact_response(fit.kind, par, np.array([s]))[0]
+        f = 1.0 / (1.0 + (s / (2 * np.pi * par["fc_hz"])) ** par["alpha"])      # the fractional model, by hand
+        v = s**2 + c * s + w0**2 - g * s * f
         return [v.real, v.imag]
 
     fitted = res.fitted_roots[np.argmin(np.abs(res.fitted_roots - 1j * w0))]

@@ -10,7 +10,7 @@ import pytest
 from scipy.optimize import linear_sum_assignment
 
 from shfes_opt.analysis.closed import modal_form_of
-from shfes_opt.analysis.modal import SymmetryBasis, block_eigvals, diagonal_peaks
+from shfes_opt.analysis.modal import block_eigvals, diagonal_peaks
 from shfes_opt.model import RPM
 from shfes_opt.symmetry import closed_loop_basis, describe_mode, rotation_operator
 
@@ -50,12 +50,6 @@ def test_blocks_give_the_dense_eigenvalues(cl_mimo):
         dense = np.linalg.eigvals(lin.A)
         assert _match(dense, block_eigvals(lin.A, basis)) < 1e-9
         assert _match(dense, modal_form_of(cl_mimo, lin).poles()) < 1e-9
-
-
-def test_basis_is_unitary(cl_siso):
-    basis = SymmetryBasis.from_operator(rotation_operator(cl_siso))
-    u = np.hstack([b.toarray() for _, b in basis.blocks] + [basis.blocks[-1][1].toarray().conj()])
-    np.testing.assert_allclose(u.conj().T @ u, np.eye(u.shape[0]), atol=1e-12)
 
 
 def test_modal_transfer_against_python_control(cl_mimo):

@@ -266,3 +266,21 @@ def test_tuned_verdict_survives_refining_the_model(model, capsys):
         m = speed_metrics(cl, rpm, exact=True)
         assert m.exact.unstable_count == 0 and m.min_damping_ratio >= ctrl.claims["min_damping"]
         assert max(p.peak_abs for p in m.peaks) <= 3.0
+
+
+def test_decentralised_twin_is_unstable_whatever_the_refinement(model, plant):
+    """The tuned controller with its cross terms at zero, 5000 rpm: unstable with the exact eddy response
+    for fit orders 6 and 12 and the full housing (the paper's decentralised failure, notches in place)."""
+    import dataclasses
+    from shfes_opt.analysis.closed import speed_metrics
+    from shfes_opt.control.blocks import CrossGains
+    from shfes_opt.plant import build_plant
+    ctrl = load_controller(TUNING.parent / "results" / "tune-5000" / "controller.toml")
+    twin = dataclasses.replace(ctrl, cross=CrossGains(p=0.0, d=0.0))
+    roots = []
+    for m in (model.with_eddy_order(6), model.with_eddy_order(12), model.with_options(housing="full")):
+        r = speed_metrics(build_closed_loop(build_plant(m), twin), 5000.0, exact=True, steady=False).exact
+        assert r.unstable_count == 2 and r.max_real_part > 0.01
+        roots.append(r.max_real_part)
+    assert np.ptp(roots) < 1e-6
+    assert speed_metrics(build_closed_loop(plant, ctrl), 5000.0, exact=True, steady=False).exact.unstable_count == 0

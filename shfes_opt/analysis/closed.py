@@ -265,7 +265,7 @@ def analyze(cl: ClosedLoop, speed_rpm: float, theta: np.ndarray | None = None, *
     lin = cl.linearize(speed_rpm * RPM, theta)
     m = speed_metrics(cl, speed_rpm, theta, f_cap_hz=f_cap_hz, n_freq=n_freq, exact=True, lin=lin)
     d = lin.input_slice("d_in")
-    tr = modal_form_of(cl, lin).transfer(lin.C["e"], lin.B[:, d], lin.D["e"][:, d])
+    tr = m.form.transfer(lin.C["e"], lin.B[:, d], lin.D["e"][:, d])
     w = 2 * np.pi * np.logspace(np.log10(SENS_BAND_HZ[0]), np.log10(SENS_BAND_HZ[1]), n_freq)
     if m.peaks is not None:
         peaks = m.peaks

@@ -111,7 +111,7 @@ def _run(args, spec, model, design: float, out: Path) -> int:
             "design_speed_rpm": design, "speeds_rpm": list(spec.speeds_rpm),
             "plants": {p.label: p.factors for p in spec.plants},
             "variables": {v.name: float(x) for v, x in zip(spec.variables, res.theta[prob.free])}}
-    rep = R.report(prob, res, verification, before, after, meta)
+    rep = R.report(res, verification, before, after, meta)
     files = {"controller.toml": (R.claims_toml(spec, floors, band[0], band[1]) + tuned.save_toml()).encode(),
              "report.json": R.to_json(rep), "spec.toml": Path(spec.path).read_bytes(),
              "start-controller.toml": Path(spec.start.path).read_bytes(),

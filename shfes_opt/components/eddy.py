@@ -41,6 +41,7 @@ __all__ = [
     "calibrate_fractional",
     "calibrate_diffusion",
     "target_response",
+    "model_response",
     "fit_eddy",
     "fit_errors",
     "N_CHECK",
@@ -340,15 +341,19 @@ def target_response(params: EddyParams, f_hz: ArrayLike) -> NDArray[np.complex12
     f = np.asarray(f_hz, dtype=float)
     if not np.all(np.isfinite(f)) or np.any(f < 0):
         raise ValueError("target_response: f_hz must be finite and >= 0")
-    s = 2j * np.pi * f
-    if params.kind == "none":
-        return np.ones(f.shape, dtype=complex)
-    if params.kind == "fractional":
-        alpha, fc_hz = calibrate_fractional(params.datum_frequency_hz, params.datum_magnitude,
-                                            params.datum_phase_deg)
-        return 1.0 / (1.0 + (s / (2.0 * np.pi * fc_hz)) ** alpha)
-    tau = calibrate_diffusion(params.datum_frequency_hz, params.datum_phase_deg)
-    return _diffusion_shape((s * tau).ravel()).reshape(f.shape)
+    return model_response(params.kind, params.model_parameters(), 2j * np.pi * f)
+
+
+def model_response(kind: str, par: dict[str, float], s: ArrayLike) -> NDArray[np.complex128]:
+    """The non-rational model of ``kind`` with calibrated parameters ``par`` (:meth:`EddyParams.model_parameters`)
+    at complex points ``s`` [1/s], principal branches (the fractional model's cut lies on the negative real axis;
+    the slab response is entire)."""
+    s = np.asarray(s, dtype=complex)
+    if kind == "none":
+        return np.ones(s.shape, dtype=complex)
+    if kind == "fractional":
+        return 1.0 / (1.0 + (s / (2.0 * np.pi * par["fc_hz"])) ** par["alpha"])
+    return _diffusion_shape((s * par["tau_s"]).ravel()).reshape(s.shape)
 
 
 # --------------------------------------------------------------------------------------------

@@ -22,7 +22,7 @@ from shfes_opt.model import RPM, ModelParams
 from shfes_opt.params import Provenance
 from shfes_opt.plant import build_plant
 from shfes_opt.tuning.goals import AmplifierHeadroom, MinDamping
-from shfes_opt.tuning.nlp import SolveResult, TuningProblem
+from shfes_opt.tuning.nlp import SolveResult
 from shfes_opt.tuning.spec import TuningSpec
 
 
@@ -114,12 +114,10 @@ def design_point_summary(cl, rpm: float) -> dict:
     return out
 
 
-def report(prob: TuningProblem, res: SolveResult, verification: dict, before: dict, after: dict,
-           meta: dict) -> dict:
-    lim = 0.0
+def report(res: SolveResult, verification: dict, before: dict, after: dict, meta: dict) -> dict:
     cons = []
     for name, g, lam in zip(res.names, res.g, res.lam_g):
-        cons.append({"name": name, "value": float(g), "limit": lim, "holds": bool(g <= 1e-6),
+        cons.append({"name": name, "value": float(g), "limit": 0.0, "holds": bool(g <= 1e-6),
                      "multiplier": float(lam)})
     return dict(meta, status=res.status, success=res.success, iterations=res.iterations, wall_s=res.wall_s,
                 objective=res.objective, worst_sensitivity_peak=float(res.x[-1]),

@@ -15,7 +15,6 @@ File (``schedule.json``)::
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -55,9 +54,6 @@ class GainSchedule:
             geometric = np.exp((1 - w) * np.log(a) + w * np.log(b))
         return np.where(self.log, geometric, (1 - w) * a + w * b)
 
-    def controller(self, rpm: float) -> Controller:
-        return self.structure.unpack(self.theta(rpm))
-
     def to_json(self) -> dict:
         from shfes_opt.io import project_path
         return dict(self.meta, kind=KIND, structure=project_path(self.structure.path),
@@ -94,7 +90,3 @@ def load_schedule(path: str | Path) -> GainSchedule:
     return GainSchedule.from_designs(structure, speeds, thetas, {k: v for k, v in data.items()
                                                                  if k in ("spec", "spec_sha256", "model_sha256",
                                                                           "claims")})
-
-
-def file_sha256(path: str | Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
