@@ -36,6 +36,10 @@ from shfes_opt.sim.modal import ModalStep, modal_step
 #: The numbers of one discretisation that the compiled step takes as inputs.
 PARAMETERS = ("phi", "gamma_v", "gamma_rare", "c_sample", "c_velocity", "w_out", "w_in",
               "omega_ref")
+#: Inputs and outputs of the compiled sample and chunk functions, by name (the per-sample inputs omega ...
+#: reset are one column a sample in the chunk function).
+STEP_INPUTS = ("z", "xd", "omega", "w", "u_target", "theta", "enable", "reset") + PARAMETERS
+STEP_OUTPUTS = ("z_next", "xd_next", "record")
 #: Per-sample record, 5 values each (axis order theta_x, theta_y, x, y, z).
 RECORD = ("q_rotor", "q_bearing", "i_coil", "v_amp", "v_cmd", "f_contact", "sat_voltage", "sat_current")
 
@@ -297,16 +301,13 @@ class SampledLoop:
             zj = (ca.mtimes(phi, zj) + ca.mtimes(g_v, v_out)
                   + ca.if_else(active, ca.mtimes(g_rare, rare), ca.DM.zeros(n), True))
         return ca.Function("sample", [z, xd, omega, w_exact, u_target, theta, enable, reset] + par,
-                           [zj, ca.vertcat(xc_next, i_coil), rec],
-                           ["z", "xd", "omega", "w", "u_target", "theta", "enable", "reset"] + list(PARAMETERS),
-                           ["z_next", "xd_next", "record"])
+                           [zj, ca.vertcat(xc_next, i_coil), rec], list(STEP_INPUTS), list(STEP_OUTPUTS))
 
     def chunk_function(self, n_samples: int) -> ca.Function:
-        """``n_samples`` samples in one call (compiled when ``settings.jit``; cached). Inputs: z, xd (controller
-        state and coil currents), then per
-        sample (one column each) omega, w, u_target, theta, enable and reset, then the
-        segment's parameters (:meth:`segment_parameters`). Outputs: final z, final xc, records (one column a
-        sample). The samples are unrolled in one graph calling the sample function (a ``mapaccum`` would copy
+        """``n_samples`` samples in one call (compiled when ``settings.jit``; cached). Inputs (:data:`STEP_INPUTS`,
+        bound by name): z, xd (controller state and coil currents), then per sample (one column each) omega, w,
+        u_target, theta, enable and reset, then the segment's parameters (:meth:`segment_parameters`). Outputs
+        (:data:`STEP_OUTPUTS`): final z, final xd, records (one column a sample). The samples are unrolled in one graph calling the sample function (a ``mapaccum`` would copy
         the parameters once per sample)."""
         key = int(n_samples)
         if key not in self._functions:
@@ -319,7 +320,7 @@ class SampledLoop:
             th = ca.MX.sym("theta", len(self.controller.parameter_names()), key)   # per sample: a schedule
             en = ca.MX.sym("enable", 1, key)
             rs = ca.MX.sym("reset", 1, key)
-            par = [ca.MX.sym(name, f.sparsity_in(8 + k)) for k, name in enumerate(PARAMETERS)]
+            par = [ca.MX.sym(name, f.sparsity_in(name)) for name in PARAMETERS]
             zk, xk, recs = z, xc, []
             for k in range(key):
                 zk, xk, r = f(zk, xk, om[:, k], w[:, k], ut[:, k], th[:, k], en[:, k], rs[:, k], *par)
@@ -329,7 +330,8 @@ class SampledLoop:
                 opts = {"jit": True, "compiler": "shell", "jit_options": {"flags": list(self.settings.jit_flags),
                                                                             "verbose": False}}
             self._functions[key] = ca.Function("chunk", [z, xc, om, w, ut, th, en, rs] + par,
-                                               [zk, xk, ca.horzcat(*recs)], opts)
+                                               [zk, xk, ca.horzcat(*recs)], list(STEP_INPUTS), list(STEP_OUTPUTS),
+                                               opts)
         return self._functions[key]
 
     # ---- state conversions -------------------------------------------------------------------------------------

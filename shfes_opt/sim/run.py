@@ -18,7 +18,7 @@ import numpy as np
 
 from shfes_opt.components.catcher import CatcherParams
 from shfes_opt.plant import Plant
-from shfes_opt.sim.loop import RECORD, SampledLoop, exo_state
+from shfes_opt.sim.loop import PARAMETERS, RECORD, SampledLoop, exo_state
 
 RPM = 2.0 * np.pi / 60.0
 
@@ -106,15 +106,16 @@ def run(loop: SampledLoop, inputs: RunInputs, progress: bool = False) -> TimeSer
     buf, evaluate = f.buffer()
     z_out, xc_out = np.empty_like(z), np.empty_like(xc)
     rec = np.empty((n_chunks * chunk, 5 * len(RECORD)))
-    per_sample = {2: np.ascontiguousarray(s.omega), 3: np.ascontiguousarray(s.w),
-                  4: np.ascontiguousarray(s.u_target), 5: _theta_per_sample(inputs, s.omega, theta_own),
-                  6: np.ascontiguousarray(s.enable, dtype=float), 7: np.ascontiguousarray(s.reset)}
+    per_sample = {"omega": np.ascontiguousarray(s.omega), "w": np.ascontiguousarray(s.w),
+                  "u_target": np.ascontiguousarray(s.u_target), "theta": _theta_per_sample(inputs, s.omega, theta_own),
+                  "enable": np.ascontiguousarray(s.enable, dtype=float), "reset": np.ascontiguousarray(s.reset)}
     keep = []                                   # the parameter arrays must outlive the evaluations
-    _bind_segment(loop, buf, w_ref, keep)
-    buf.set_arg(0, memoryview(z))
-    buf.set_arg(1, memoryview(xc))
-    buf.set_res(0, memoryview(z_out))
-    buf.set_res(1, memoryview(xc_out))
+    _bind_segment(loop, f, buf, w_ref, keep)
+    buf.set_arg(f.index_in("z"), memoryview(z))
+    buf.set_arg(f.index_in("xd"), memoryview(xc))
+    buf.set_res(f.index_out("z_next"), memoryview(z_out))
+    buf.set_res(f.index_out("xd_next"), memoryview(xc_out))
+    i_record = f.index_out("record")
     bar = None
     if progress:
         from tqdm import tqdm
@@ -127,11 +128,11 @@ def run(loop: SampledLoop, inputs: RunInputs, progress: bool = False) -> TimeSer
             x = loop.segment(w_ref).step.from_modal @ z
             z[:] = loop.segment(w_new).step.to_modal @ x
             w_ref = w_new
-            _bind_segment(loop, buf, w_ref, keep)
+            _bind_segment(loop, f, buf, w_ref, keep)
         sl = slice(k0, k0 + chunk)
-        for k in (2, 3, 4, 5, 6, 7):
-            buf.set_arg(k, memoryview(per_sample[k][sl]))
-        buf.set_res(2, memoryview(rec[sl]))
+        for name, arr in per_sample.items():
+            buf.set_arg(f.index_in(name), memoryview(arr[sl]))
+        buf.set_res(i_record, memoryview(rec[sl]))
         evaluate()
         z[:] = z_out
         xc[:] = xc_out
@@ -204,15 +205,15 @@ def _theta_per_sample(inputs: RunInputs, omega_all: np.ndarray, theta_own: np.nd
     return np.ascontiguousarray(th_all)
 
 
-def _bind_segment(loop: SampledLoop, buf, w: float, keep: list) -> None:
-    """Point the compiled step's parameter inputs (8, 9, ...) at the discretisation for reference speed ``w``
-    [rad/s]; ``keep`` holds the arrays, which must outlive the evaluations."""
+def _bind_segment(loop: SampledLoop, f: ca.Function, buf, w: float, keep: list) -> None:
+    """Point the chunk function ``f``'s parameter inputs (:data:`PARAMETERS`, by name) at the discretisation
+    for reference speed ``w`` [rad/s]; ``keep`` holds the arrays, which must outlive the evaluations."""
     keep.clear()
-    for k, p in enumerate(loop.segment_parameters(loop.segment(w))):
+    for name, p in zip(PARAMETERS, loop.segment_parameters(loop.segment(w)), strict=True):
         arr = (np.asarray(p.nonzeros(), float) if isinstance(p, ca.DM)
                else np.asarray(p, float).reshape(-1, order="F").copy())
         keep.append(arr)
-        buf.set_arg(8 + k, memoryview(arr))
+        buf.set_arg(f.index_in(name), memoryview(arr))
 
 
 def rest_state(plant: Plant, catcher: CatcherParams) -> np.ndarray:

@@ -52,10 +52,6 @@ class Scenario:
     segment_rpm: float = 50.0
     provenance: tuple = ()
 
-    def assumptions(self) -> list:
-        """The entries whose source is an assumption."""
-        return [p for p in self.provenance if p.kind == "assumed"]
-
     def resolve(self, path: str) -> Path:
         """A file named in the scenario: relative to the project root."""
         p = Path(path)
