@@ -6,10 +6,10 @@ minus a little. Values inside it may still be a poor design (the analysis says s
 machine (refused with exit status 2). Cross-field checks that physics demands (the rigid-body inertia triangle,
 a fit band that contains the loop's frequencies, ...) live beside the loaders that read both fields.
 
-Patterns are dotted keys as the loaders name them (``amplifier.tilt.inductance_h``,
-``stages.radial[1].zeta``); ``*`` stands for one key segment (``amplifier.*.inductance_h``), ``**`` for one or more
-(a tuning variable's dotted name) and ``[*]`` for any array index. A key that matches no pattern has no range: ``tests/test_ranges.py`` requires one for every
-key of the committed files, so a new key cannot slip in without its bounds.
+Patterns are dotted keys as the loaders name them (``amplifier.tilt.inductance_h``, ``stages.radial[1].zeta``);
+``*`` stands for one key segment (``amplifier.*.inductance_h``), ``**`` for one or more (a tuning variable's dotted
+name) and ``[*]`` for any array index. A key that matches no pattern has no range: ``tests/test_ranges.py`` requires
+one for every key of the committed files, so a new key cannot slip in without its bounds.
 """
 
 from __future__ import annotations

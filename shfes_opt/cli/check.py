@@ -1,8 +1,9 @@
 """``shfes-check``: refuse a controller that falls short of the pole-margin floors anywhere in a speed range.
 
-Exit status: 0 when every speed meets every floor, 1 with a table of the speeds and quantities that fall short,
-2 on a bad file or argument, 3 when the model could not be evaluated. With ``--claimed`` the range and floors come from the controller file's
-``[claims]`` table (what the file says it passes); CI runs that on every committed controller that has one.
+Exit status: 0 when every speed meets every floor, 1 with a table of the speeds and quantities that fall short, 2 on
+a bad file or argument, 3 when the model could not be evaluated. With ``--claimed`` the range and floors come from
+the controller file's ``[claims]`` table (what the file says it passes); CI runs that on every committed controller
+that has one.
 """
 
 from __future__ import annotations

@@ -307,8 +307,8 @@ class SampledLoop:
         """``n_samples`` samples in one call (compiled when ``settings.jit``; cached). Inputs (:data:`STEP_INPUTS`,
         bound by name): z, xd (controller state and coil currents), then per sample (one column each) omega, w,
         u_target, theta, enable and reset, then the segment's parameters (:meth:`segment_parameters`). Outputs
-        (:data:`STEP_OUTPUTS`): final z, final xd, records (one column a sample). The samples are unrolled in one graph calling the sample function (a ``mapaccum`` would copy
-        the parameters once per sample)."""
+        (:data:`STEP_OUTPUTS`): final z, final xd, records (one column a sample). The samples are unrolled in one
+        graph calling the sample function (a ``mapaccum`` would copy the parameters once per sample)."""
         key = int(n_samples)
         if key not in self._functions:
             f = self._sample_function()
