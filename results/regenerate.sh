@@ -1,12 +1,14 @@
 #!/usr/bin/env bash
 # Regenerate every committed result folder from the committed inputs (models/, tuning/), in dependency order:
 # the schedule starts from results/tune-5000/controller.toml and the ramp simulations use the schedule.
-# About 9 minutes on 2 cores (the schedule is 7 of them). Every file comes out byte-identical except wall times
-# and real-time factors (tests/test_simulate.py re-runs the lift-up and compares).
+# About 8 minutes on 2 cores (8 min 15 s measured; the schedule is 6 1/2 of them). Every file comes out
+# byte-identical except wall times and real-time factors (tests/test_simulate.py re-runs the lift-up and compares).
 #   bash results/regenerate.sh            (from the project root, with the package installed)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 shfes-tune --speed 5000 --quiet
+shfes-tune --model models/shfes-100kwh-near1.toml --spec tuning/full-speed-near1.toml --speed 5000 --quiet \
+  --out results/tune-5000-near1
 shfes-analyze --sweep 0:5000:50 --controller tuning/baseline-mimo.toml --out results/sweep-baseline-mimo
 shfes-analyze --sweep 0:5000:50 --controller tuning/baseline-siso.toml --out results/sweep-baseline-siso
 shfes-schedule --jobs 2 --quiet

@@ -98,3 +98,36 @@ def test_committed_results_were_made_from_the_committed_files():
         source = TUNING / f"{summary['controller']}.toml"
         assert summary["controller_sha256"] == sha(source), folder
         assert (folder / "controller.source.toml").read_bytes() == source.read_bytes()
+
+
+def _with_claims(tmp_path, extra: str) -> Path:
+    """tuning/baseline-mimo.toml with its claims narrowed to 5000 rpm and ``extra`` lines added to them."""
+    text = (TUNING / "baseline-mimo.toml").read_text()
+    text = re.sub(r"from_rpm = 0\nto_rpm = 5000\n", "from_rpm = 5000\nto_rpm = 5000\n" + extra, text, count=1)
+    assert extra in text
+    path = tmp_path / "mimo.toml"
+    path.write_text(text)
+    return path
+
+
+def test_claims_are_checked_on_the_model_they_name(tmp_path, capsys):
+    """A claim holds on a plant: `shfes-check --claimed` builds the plant the file's claims name. The MIMO
+    reference passes on the default housing and loses the near-1 housing's 264.9 Hz axisymmetric mode (README),
+    whether the near-1 model is named in the claims or on the command line; --model overrides the claims."""
+    named = _with_claims(tmp_path, 'model = "models/shfes-100kwh-near1.toml"\n')
+    assert check_main([str(named), "--claimed", "--no-exact-eddy"]) == 1
+    out = capsys.readouterr().out
+    assert "on models/shfes-100kwh-near1.toml" in out and "264.9 Hz" in out
+    default = str(TUNING.parent / "models" / "shfes-100kwh.toml")
+    assert check_main([str(named), "--claimed", "--no-exact-eddy", "--model", default]) == 0
+    assert "on models/shfes-100kwh.toml" in capsys.readouterr().out
+    near1 = str(TUNING.parent / "models" / "shfes-100kwh-near1.toml")
+    assert check_main([str(_with_claims(tmp_path, "")), "--claimed", "--no-exact-eddy", "--model", near1]) == 1
+
+
+@pytest.mark.parametrize("value", ['"models/no-such.toml"', "3", '""'])
+def test_claimed_model_that_is_not_a_file_is_refused(tmp_path, capsys, value):
+    path = _with_claims(tmp_path, f"model = {value}\n")
+    assert check_main([str(path), "--claimed"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(path) in err[0] and "claims.model" in err[0]

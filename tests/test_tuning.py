@@ -234,33 +234,45 @@ def test_default_spec_tunes_at_5000(tmp_path):
     assert rep["worst_sensitivity_peak"] <= 3.0 and rep["verification"]["passed"]
 
 
-def test_committed_tune_result_was_made_from_the_committed_files():
-    """results/tune-5000 holds the spec, start controller and model hashes of today's files (re-run
-    ``shfes-tune --speed 5000`` after changing any of them), and its controller claims what it verified."""
+TUNE_RESULTS = sorted(p.parent.name for p in (TUNING.parent / "results").glob("tune-*/report.json"))
+
+
+@pytest.mark.parametrize("folder", TUNE_RESULTS)
+def test_committed_tune_result_was_made_from_the_committed_files(folder):
+    """Each committed tuning result holds the hashes of today's spec, start controller and model (re-run its line
+    of results/regenerate.sh after changing any of them), and its controller claims what it verified, on the
+    model it was tuned for."""
     import hashlib
-    root = TUNING.parent
+    from shfes_opt.model import project_path
     sha = lambda p: hashlib.sha256(p.read_bytes()).hexdigest()  # noqa: E731
-    rep = json.loads((root / "results" / "tune-5000" / "report.json").read_text())
-    assert rep["spec_sha256"] == sha(TUNING / "full-speed.toml")
-    assert rep["start_controller_sha256"] == sha(TUNING / "full-speed-start.toml")
-    assert rep["model_sha256"] == sha(root / "models" / "shfes-100kwh.toml")
-    assert (root / "results" / "tune-5000" / "spec.toml").read_bytes() == (TUNING / "full-speed.toml").read_bytes()
-    ctrl = load_controller(root / "results" / "tune-5000" / "controller.toml")
+    out = TUNING.parent / "results" / folder
+    rep = json.loads((out / "report.json").read_text())
+    by_hash = {sha(f): f for f in TUNING.glob("*.toml")}
+    spec_file = by_hash.get(rep["spec_sha256"])
+    assert spec_file is not None, f"{folder}: its spec is none of today's tuning/ files"
+    assert (out / "spec.toml").read_bytes() == spec_file.read_bytes()
+    spec = load_spec(spec_file)
+    assert rep["start_controller_sha256"] == sha(Path(spec.start.path))
+    ctrl = load_controller(out / "controller.toml")
+    assert rep["model_sha256"] == sha(project_path(ctrl.claims["model"]))
     assert (ctrl.claims["from_rpm"], ctrl.claims["to_rpm"]) == tuple(rep["verification"]["band_rpm"])
     assert rep["verification"]["passed"] and rep["worst_sensitivity_peak"] <= 3.0
 
 
-def test_tuned_verdict_survives_refining_the_model(model, capsys):
-    """The committed tuned controller over its claimed band with fit orders 6 and 12 (fitted and exact eddy),
-    and at its design speeds with the full 144-DOF housing."""
+@pytest.mark.parametrize("folder", TUNE_RESULTS)
+def test_tuned_verdict_survives_refining_the_model(folder, capsys):
+    """Each committed tuned controller over its claimed band, on its claimed model, with fit orders 6 and 12
+    (fitted and exact eddy), and at its design speeds with the full 144-DOF housing."""
     from shfes_opt.evaluation.metrics import speed_metrics
     from shfes_opt.cli.check import main as check_main
+    from shfes_opt.model import load_model, project_path
     from shfes_opt.plant import build_plant
-    path = TUNING.parent / "results" / "tune-5000" / "controller.toml"
+    path = TUNING.parent / "results" / folder / "controller.toml"
     for order in ("6", "12"):
         assert check_main([str(path), "--claimed", "--eddy-order", order]) == 0
-    capsys.readouterr()
+    assert "on " + load_controller(path).claims["model"] in capsys.readouterr().out
     ctrl = load_controller(path)
+    model = load_model(project_path(ctrl.claims["model"]))
     cl = build_closed_loop(build_plant(model.with_options(housing="full")), ctrl)
     for rpm in (4750.0, 5000.0, 5250.0):
         m = speed_metrics(cl, rpm, exact=True)

@@ -15,7 +15,7 @@ import time
 
 from shfes_opt.cli import (MAX_GRID_POINTS, MAX_OVERSPEED, Parser, UsageError, build_plant_checked, check_grid,
                            check_input_file, check_speed, emit_text, rated_rpm, run, stage)
-from shfes_opt.model import DEFAULT_MODEL, MAX_EDDY_ORDER
+from shfes_opt.model import DEFAULT_MODEL, MAX_EDDY_ORDER, PROJECT, project_name, project_path
 from shfes_opt.parallel import single_blas_thread
 
 
@@ -24,7 +24,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("files", nargs="+", metavar="FILE",
                    help="controller file(s) (TOML) or gain schedule(s) (schedule.json, checked with the "
                         "interpolated gains at every speed)")
-    p.add_argument("--model", default=str(DEFAULT_MODEL), help="plant description [default: %(default)s]")
+    p.add_argument("--model", help="plant description (default: with --claimed the model each file's claims name, "
+                                    f"else {DEFAULT_MODEL.relative_to(PROJECT)})")
     p.add_argument("--from", dest="from_rpm", type=float, help="lowest speed [rpm] (default 2500)")
     p.add_argument("--to", dest="to_rpm", type=float,
                    help=f"highest speed [rpm] (default 5000; at most {MAX_OVERSPEED:g} x the model's rated speed)")
@@ -59,15 +60,22 @@ def _main(args) -> int:
                     ("--headroom", args.headroom)):
         if v is not None and not math.isfinite(v):
             raise UsageError(f"{flag} = {v!r}: must be a finite number")
-    model = load_model(args.model)
-    rated = rated_rpm(model)
-    if args.eddy_order is not None:
-        if not 1 <= args.eddy_order <= MAX_EDDY_ORDER:
-            raise UsageError(f"--eddy-order = {args.eddy_order}: must be in 1..{MAX_EDDY_ORDER}")
-        try:
-            model = model.with_eddy_order(args.eddy_order)
-        except ValueError as exc:
-            raise UsageError(f"{args.model}: {exc}") from None
+    if args.eddy_order is not None and not 1 <= args.eddy_order <= MAX_EDDY_ORDER:
+        raise UsageError(f"--eddy-order = {args.eddy_order}: must be in 1..{MAX_EDDY_ORDER}")
+    models: dict[str, object] = {}
+
+    def model_of(name: str):
+        """The model file `name` (loaded once), at the forced eddy order if one is given."""
+        if name not in models:
+            model = load_model(name)
+            if args.eddy_order is not None:
+                try:
+                    model = model.with_eddy_order(args.eddy_order)
+                except ValueError as exc:
+                    raise UsageError(f"{name}: {exc}") from None
+            models[name] = model
+        return models[name]
+
     jobs = []
     for f in args.files:
         check_input_file(f)
@@ -75,6 +83,8 @@ def _main(args) -> int:
         claims = c.claims if args.claimed else {}
         if args.claimed and not claims:
             raise UsageError(f"{c.path}: --claimed but the file has no [claims] table")
+        model_name = args.model or (str(project_path(claims["model"])) if "model" in claims else str(DEFAULT_MODEL))
+        rated = rated_rpm(model_of(model_name))
         get = lambda key, default: (getattr(args, key) if getattr(args, key) is not None  # noqa: E731
                                     else claims.get(key, default))
         lo, hi = get("from_rpm", 2500.0), get("to_rpm", 5000.0)
@@ -87,15 +97,17 @@ def _main(args) -> int:
         check_speed("--to" if args.to_rpm is not None else f"{c.path}: claims.to_rpm" if "to_rpm" in claims
                     else "--to (default)", hi, rated)
         check_grid(f"{c.path}: range", lo, hi, args.step)
-        jobs.append((c, speed_grid(lo, hi, args.step), floors, theta))
-    plant = build_plant_checked(model)
+        jobs.append((c, speed_grid(lo, hi, args.step), floors, theta, model_name))
+    plants = {name: build_plant_checked(model) for name, model in models.items()}
     status = 0
-    for c, speeds, floors, theta in jobs:
+    for c, speeds, floors, theta, model_name in jobs:
+        plant = plants[model_name]
         t0 = time.perf_counter()
         with stage(f"checking {c.path} over {speeds[0]:g}..{speeds[-1]:g} rpm"), single_blas_thread():
             result = check(build_closed_loop(plant, c), speeds, floors, theta=theta)
         exact = (f" (exact eddy {result.worst['exact_eddy_max_real_part']:.4g})" if floors.exact_eddy else "")
-        body = (f"{speeds.size} speeds {speeds[0]:g}..{speeds[-1]:g} rpm; floors: {floors.describe()}"
+        body = (f"{speeds.size} speeds {speeds[0]:g}..{speeds[-1]:g} rpm on {project_name(model_name)}; floors: "
+                f"{floors.describe()}"
                 f"{' (claimed)' if args.claimed else ''}; {time.perf_counter() - t0:.1f} s; worst: max Re "
                 f"{result.worst['max_real_part']:.4g}{exact} 1/s, damping {result.worst['min_damping_ratio']:.4g}, "
                 f"sensitivity {_num(result.worst['sensitivity_peak'], '.3f')}, voltage "

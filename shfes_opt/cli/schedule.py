@@ -116,7 +116,7 @@ def _run(args, spec, model, designs, out: Path) -> int:
     idx = [spec.start.parameter_names().index(n) for n in free]
     gains_csv = _gains_csv(grid, sched, free, idx)
     per_speed_csv = _rows_csv(rows)
-    body = _schedule_body(sched, speeds, floors)
+    body = _schedule_body(sched, speeds, floors, model)
     report = {"designs": {f"{s:g}": {"chain": chain_of[s], "status": results[s][0].status,
                                      "returned": results[s][0].returned, "iterations": results[s][0].iterations,
                                      "wall_s": results[s][0].wall_s, "worst_sensitivity_peak": float(results[s][0].x[-1])}
@@ -254,12 +254,13 @@ def _rows_csv(rows: list[dict]) -> bytes:
     return text.getvalue().encode()
 
 
-def _schedule_body(sched, speeds, floors) -> dict:
-    """``schedule.json``: the schedule with its structure file and the claims it was verified for."""
+def _schedule_body(sched, speeds, floors, model) -> dict:
+    """``schedule.json``: the schedule with its structure file and the claims it was verified for (on `model`)."""
     from shfes_opt.control.controller import CLAIMABLE_FLOORS
+    from shfes_opt.model import project_name
     claims = {"from_rpm": float(min(speeds)), "to_rpm": float(max(speeds)), "min_damping": floors.min_damping,
               "zone": floors.zone, "headroom": floors.headroom,
-              "floors": list(CLAIMABLE_FLOORS)}
+              "floors": list(CLAIMABLE_FLOORS), "model": project_name(model.path)}
     return dict(sched.to_json(), structure_file="structure.toml", claims=claims)
 
 

@@ -113,7 +113,7 @@ def _run(args, spec, model, design: float, out: Path) -> int:
                 "plants": {p.label: p.factors for p in spec.plants},
                 "variables": {v.name: float(x) for v, x in zip(spec.variables, res.theta[prob.free])}}
         rep = R.report(res, verification, before, after, meta)
-        files = {"controller.toml": (R.claims_toml(spec, floors, band[0], band[1]) + tuned.save_toml()).encode(),
+        files = {"controller.toml": (R.claims_toml(model, floors, band[0], band[1]) + tuned.save_toml()).encode(),
                  "report.json": R.to_json(rep), "spec.toml": Path(spec.path).read_bytes(),
                  "start-controller.toml": Path(spec.start.path).read_bytes(),
                  "model.resolved.json": R.to_json(model.resolved())}

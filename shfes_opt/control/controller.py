@@ -13,7 +13,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import casadi as ca
 import numpy as np
@@ -21,6 +21,7 @@ import numpy as np
 from shfes_opt.components.bearing import AXIS_GROUPS
 from shfes_opt.control.blocks import (CrossGains, DerivativeFilter, Digital, Lag, Lead, Lowpass, Notch, PDGains,
                                       pd_matrices)
+from shfes_opt.model import project_path
 from shfes_opt.params import ModelError, Provenance, Section, open_parameter_file
 from shfes_opt.ranges import CONTROLLER_RANGES
 
@@ -276,8 +277,16 @@ def _cross_checks(top: Section, dg: Section, digital: Digital, derivative: Deriv
 CLAIMABLE_FLOORS = ("stability", "damping", "zone", "headroom")
 
 
+def claimed_model(name: Any, error: Callable[[str], Exception]) -> str:
+    """A claim's ``model``: the plant description the claims hold on (relative to the project root)."""
+    if not isinstance(name, str) or not name or not project_path(name).is_file():
+        raise error("expected the name of a model file (relative to the project root)")
+    return name
+
+
 def _read_claims(cs: Section) -> dict[str, Any]:
-    """The ``[claims]`` table: the speed range and the floors the file says it meets there."""
+    """The ``[claims]`` table: the speed range and the floors the file says it meets there, and the model file
+    they hold on (``model``; the default model when absent)."""
     floors = cs.raw("floors")
     if not isinstance(floors, list) or not floors or any(f not in CLAIMABLE_FLOORS for f in floors):
         raise cs.error("floors", floors, f"expected a non-empty list from {', '.join(CLAIMABLE_FLOORS)}")
@@ -291,6 +300,8 @@ def _read_claims(cs: Section) -> dict[str, Any]:
         claims["zone"] = cs.string("zone", ("A", "B", "C", "D"))
     if "headroom" in floors:
         claims["headroom"] = cs.bare_number("headroom", nonnegative=True, hi=0.99)
+    if cs.has("model"):
+        claims["model"] = claimed_model(cs.string("model"), lambda reason: cs.error("model", cs.raw("model"), reason))
     cs.done()
     return claims
 

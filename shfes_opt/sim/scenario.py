@@ -18,12 +18,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from shfes_opt.model import project_path
 from shfes_opt.params import ModelError, Section, open_parameter_file
 from shfes_opt.ranges import SCENARIO_RANGES
 
 KINDS = ("liftup", "fullspeed", "ramp")
 RPM = 2.0 * 3.141592653589793 / 60.0
-PROJECT = Path(__file__).resolve().parents[2]
 
 
 @dataclass(frozen=True)
@@ -54,16 +54,14 @@ class Scenario:
 
     def resolve(self, path: str) -> Path:
         """A file named in the scenario: relative to the project root."""
-        p = Path(path)
-        return p if p.is_absolute() else PROJECT / p
+        return project_path(path)
 
 
 def _path_string(sec: Section, key: str, allow_empty: bool = False) -> str:
     value = sec.string(key)
     if not value and allow_empty:
         return ""
-    p = Path(value)
-    if not (p if p.is_absolute() else PROJECT / p).is_file():
+    if not project_path(value).is_file():
         raise sec.error(key, value, "no such file (paths are relative to the project root)")
     return value
 

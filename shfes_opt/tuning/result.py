@@ -15,7 +15,7 @@ from shfes_opt.evaluation.check import Floors, check, speed_grid
 from shfes_opt.closedloop import build_closed_loop
 from shfes_opt.components.bearing import AXIS_NAMES
 from shfes_opt.control.controller import CLAIMABLE_FLOORS, Controller
-from shfes_opt.model import RPM, ModelParams
+from shfes_opt.model import RPM, ModelParams, project_name
 from shfes_opt.files import png_bytes
 from shfes_opt.params import Provenance
 from shfes_opt.plant import build_plant
@@ -55,10 +55,11 @@ def tuned_controller(spec: TuningSpec, theta: np.ndarray, label: str) -> Control
                                description=f"{start.description}; tuned by shfes-tune ({label})", path="", sha256="")
 
 
-def claims_toml(spec: TuningSpec, floors: Floors, lo: float, hi: float) -> str:
+def claims_toml(model: ModelParams, floors: Floors, lo: float, hi: float) -> str:
+    """The ``[claims]`` table of a tuned controller: the verified band and floors, on the model file tuned for."""
     return ("[claims]\n" f"from_rpm = {lo:g}\n" f"to_rpm = {hi:g}\n" f"min_damping = {floors.min_damping:g}\n"
             f'zone = "{floors.zone}"\n' f"headroom = {floors.headroom:g}\n"
-            f"floors = {json.dumps(list(CLAIMABLE_FLOORS))}\n\n")
+            f"floors = {json.dumps(list(CLAIMABLE_FLOORS))}\n" f"model = {json.dumps(project_name(model.path))}\n\n")
 
 
 def spec_floors(spec: TuningSpec) -> Floors:

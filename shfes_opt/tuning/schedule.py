@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shfes_opt.control.controller import Controller, load_controller
+from shfes_opt.control.controller import Controller, claimed_model, load_controller
 from shfes_opt.params import FILE_KEY, ModelError, read_input_file
 
 KIND = "shfes-opt gain schedule"
@@ -91,6 +91,8 @@ def load_schedule(path: str | Path) -> GainSchedule:
     claims = data.get("claims", {})
     if not isinstance(claims, dict):
         raise ModelError(p, "claims", claims, "must be a table")
+    if "model" in claims:
+        claimed_model(claims["model"], lambda reason: ModelError(p, "claims.model", claims["model"], reason))
     return GainSchedule.from_designs(structure, speeds, thetas, {k: v for k, v in data.items()
                                                                  if k in ("spec", "spec_sha256", "model_sha256",
                                                                           "claims")})
