@@ -34,6 +34,7 @@ PROJECT = Path(__file__).resolve().parent.parent
 #: The default plant description shipped with the project.
 DEFAULT_MODEL = PROJECT / "models" / "shfes-100kwh.toml"
 
+
 def project_path(name: str | Path) -> Path:
     """A file named inside a file: absolute as given, else relative to the project root."""
     p = Path(name)
