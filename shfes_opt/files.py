@@ -44,14 +44,22 @@ def write_bytes_atomic(path: str | Path, blob: bytes) -> None:
         raise
 
 
-def project_path(path: str | Path) -> str:
-    """``path`` relative to the project root when it lies inside it (so that two clones record the same),
-    else as given."""
-    root = Path(__file__).resolve().parents[1]
-    try:
-        return Path(path).resolve().relative_to(root).as_posix()
-    except ValueError:
-        return str(path)
+# ---- file names inside files: relative to the project root -------------------------------------------------------
+#: The project root (the folder holding ``shfes_opt/``, ``models/``, ``tuning/`` and ``results/``).
+PROJECT = Path(__file__).resolve().parents[1]
+
+
+def project_name(path: str | Path) -> str:
+    """How a file is named inside a file: relative to the project root when it lies inside it (so that two clones
+    record the same), else its absolute path."""
+    p = Path(path).resolve()
+    return p.relative_to(PROJECT).as_posix() if p.is_relative_to(PROJECT) else str(p)
+
+
+def project_file(name: str | Path) -> Path:
+    """The file a name inside a file means: absolute as given, else relative to the project root."""
+    p = Path(name)
+    return p if p.is_absolute() else PROJECT / p
 
 
 # ---- result folders: built whole beside the target, swapped into place, one writer at a time ---------------------

@@ -24,28 +24,14 @@ from shfes_opt.components.housing import MEMBER_GROUPS, HousingParams
 from shfes_opt.components.housing_modes import HousingTargets
 from shfes_opt.components.rotor import RotorParams
 from shfes_opt.components.sensor import RunoutParams, SensorParams
+from shfes_opt.files import PROJECT, project_name
 from shfes_opt.params import ModelError, Provenance, Section, open_parameter_file
 from shfes_opt.ranges import MODEL_RANGES
 
 RPM = 2.0 * np.pi / 60.0  #: rad/s per rpm
 
-#: The project root: file names inside files (scenarios, claims) are relative to it.
-PROJECT = Path(__file__).resolve().parent.parent
 #: The default plant description shipped with the project.
 DEFAULT_MODEL = PROJECT / "models" / "shfes-100kwh.toml"
-
-
-def project_path(name: str | Path) -> Path:
-    """A file named inside a file: absolute as given, else relative to the project root."""
-    p = Path(name)
-    return p if p.is_absolute() else PROJECT / p
-
-
-def project_name(path: str | Path) -> str:
-    """How a file is named inside a file: relative to the project root when under it, else absolute."""
-    p = Path(path).resolve()
-    return p.relative_to(PROJECT).as_posix() if p.is_relative_to(PROJECT) else str(p)
-
 
 HOUSING_OPTIONS = ("flexible", "full", "rigid")
 EDDY_OPTIONS = ("fitted", "none")
@@ -151,8 +137,7 @@ class ModelParams:
             return obj
         out = conv(self)
         out["provenance"] = [dataclasses.asdict(p) for p in self.provenance]
-        from shfes_opt.files import project_path
-        out["path"] = project_path(self.path)
+        out["path"] = project_name(self.path)
         return out
 
     def save_resolved(self, path: str | Path) -> None:

@@ -131,3 +131,22 @@ def test_claimed_model_that_is_not_a_file_is_refused(tmp_path, capsys, value):
     assert check_main([str(path), "--claimed"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(path) in err[0] and "claims.model" in err[0]
+
+
+def test_analyze_and_simulate_run_a_controller_on_the_model_its_claims_name(tmp_path, capsys):
+    """shfes-analyze and shfes-simulate build the plant a controller's claims name (results/tune-5000-near1 was
+    tuned on the near-1 housing); --model overrides it; a controller without claims runs on the default."""
+    import json
+    from shfes_opt.cli.analyze import main as analyze_main
+    from shfes_opt.cli.simulate import main as simulate_main
+    near1_ctrl = str(TUNING.parent / "results" / "tune-5000-near1" / "controller.toml")
+    default = str(TUNING.parent / "models" / "shfes-100kwh.toml")
+    for args, path in ((["--controller", near1_ctrl], "models/shfes-100kwh-near1.toml"),
+                       (["--controller", near1_ctrl, "--model", default], "models/shfes-100kwh.toml"),
+                       (["--controller", str(TUNING / "baseline-siso.toml")], "models/shfes-100kwh.toml")):
+        assert analyze_main(["--speed", "5000", "--json"] + args) == 0
+        assert json.loads(capsys.readouterr().out)["model"]["path"] == path
+    out = tmp_path / "sim"
+    assert simulate_main(["fullspeed", "--controller", near1_ctrl, "--duration", "0.002", "--out", str(out),
+                          "--quiet", "--no-jit"]) == 0
+    assert json.loads((out / "summary.json").read_text())["files"]["model"] == "models/shfes-100kwh-near1.toml"

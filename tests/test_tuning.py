@@ -243,7 +243,7 @@ def test_committed_tune_result_was_made_from_the_committed_files(folder):
     of results/regenerate.sh after changing any of them), and its controller claims what it verified, on the
     model it was tuned for."""
     import hashlib
-    from shfes_opt.model import project_path
+    from shfes_opt.files import project_file
     sha = lambda p: hashlib.sha256(p.read_bytes()).hexdigest()  # noqa: E731
     out = TUNING.parent / "results" / folder
     rep = json.loads((out / "report.json").read_text())
@@ -254,7 +254,7 @@ def test_committed_tune_result_was_made_from_the_committed_files(folder):
     spec = load_spec(spec_file)
     assert rep["start_controller_sha256"] == sha(Path(spec.start.path))
     ctrl = load_controller(out / "controller.toml")
-    assert rep["model_sha256"] == sha(project_path(ctrl.claims["model"]))
+    assert rep["model_sha256"] == sha(project_file(ctrl.claims["model"]))
     assert (ctrl.claims["from_rpm"], ctrl.claims["to_rpm"]) == tuple(rep["verification"]["band_rpm"])
     assert rep["verification"]["passed"] and rep["worst_sensitivity_peak"] <= 3.0
 
@@ -265,14 +265,15 @@ def test_tuned_verdict_survives_refining_the_model(folder, capsys):
     (fitted and exact eddy), and at its design speeds with the full 144-DOF housing."""
     from shfes_opt.evaluation.metrics import speed_metrics
     from shfes_opt.cli.check import main as check_main
-    from shfes_opt.model import load_model, project_path
+    from shfes_opt.files import project_file
+    from shfes_opt.model import load_model
     from shfes_opt.plant import build_plant
     path = TUNING.parent / "results" / folder / "controller.toml"
     for order in ("6", "12"):
         assert check_main([str(path), "--claimed", "--eddy-order", order]) == 0
     assert "on " + load_controller(path).claims["model"] in capsys.readouterr().out
     ctrl = load_controller(path)
-    model = load_model(project_path(ctrl.claims["model"]))
+    model = load_model(project_file(ctrl.claims["model"]))
     cl = build_closed_loop(build_plant(model.with_options(housing="full")), ctrl)
     for rpm in (4750.0, 5000.0, 5250.0):
         m = speed_metrics(cl, rpm, exact=True)

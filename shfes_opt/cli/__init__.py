@@ -151,6 +151,16 @@ def check_input_file(path: str) -> None:
     read_input_file(path)
 
 
+def model_file(explicit: str | None, claims: dict) -> str:
+    """The plant a command runs a controller on: ``--model`` when given, else the model the controller's (or
+    schedule's) claims name, else the default model."""
+    from shfes_opt.files import project_file
+    from shfes_opt.model import DEFAULT_MODEL
+    if explicit:
+        return explicit
+    return str(project_file(claims["model"])) if "model" in claims else str(DEFAULT_MODEL)
+
+
 def rated_rpm(model) -> float:
     """The model's rated speed [rpm]."""
     from shfes_opt.model import RPM

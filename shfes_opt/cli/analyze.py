@@ -13,8 +13,8 @@ import numpy as np
 from shfes_opt.model import (AMPLIFIER_OPTIONS, DEFAULT_MODEL, EDDY_OPTIONS, HOUSING_OPTIONS, MAX_EDDY_ORDER,
                              SENSOR_OPTIONS)
 from shfes_opt.cli import (MAX_GRID_POINTS, MAX_OVERSPEED, Parser, UsageError, build_plant_checked, check_grid,
-                           check_speed, emit_json, emit_text, rated_rpm, run, stage)
-from shfes_opt.files import locked_out_folder
+                           check_speed, emit_json, emit_text, model_file, rated_rpm, run, stage)
+from shfes_opt.files import PROJECT, locked_out_folder
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -30,7 +30,8 @@ def _parser() -> argparse.ArgumentParser:
                    help=f"closed-loop sweep over speeds [rpm], e.g. 0:5000:50 (needs --controller and --out; at "
                         f"most {MAX_GRID_POINTS} speeds)")
     p.add_argument("--out", metavar="DIR", help="folder for the sweep's CSV, JSON and PNG files")
-    p.add_argument("--model", default=str(DEFAULT_MODEL), help="plant description (TOML) [default: %(default)s]")
+    p.add_argument("--model", help="plant description (TOML) (default: the model the controller's or schedule's "
+                                    f"[claims] name, else {DEFAULT_MODEL.relative_to(PROJECT)})")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.add_argument("--housing", choices=HOUSING_OPTIONS, help="override the model's housing option")
     p.add_argument("--eddy", choices=EDDY_OPTIONS, help="override the model's eddy-current option")
@@ -58,15 +59,19 @@ def parse_sweep(text: str, rated: float | None = None) -> np.ndarray:
     return speed_grid(a, b, step)
 
 
-def load_inputs(model_path: str, controller_path: str | None, overrides: dict):
-    """Model (with option overrides) and controller; ModelError on a bad file."""
+def load_inputs(args, overrides: dict):
+    """Controller or schedule, and the model (``--model``, else the one their claims name; with option
+    overrides); ModelError on a bad file. Returns (model, controller, schedule or None)."""
     from shfes_opt.control.controller import load_controller
     from shfes_opt.model import load_model
-    model = load_model(model_path)
+    from shfes_opt.tuning.schedule import load_schedule
+    controller = load_controller(args.controller) if args.controller else None
+    sched = load_schedule(args.schedule) if args.schedule else None
+    claims = sched.meta.get("claims", {}) if sched else controller.claims if controller else {}
+    model = load_model(model_file(args.model, claims))
     if overrides:
         model = model.with_options(**overrides)
-    controller = load_controller(controller_path) if controller_path else None
-    return model, controller
+    return model, controller, sched
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -84,17 +89,15 @@ def _main(args) -> int:
     overrides = {k: getattr(args, k) for k in ("housing", "eddy", "amplifier", "sensor") if getattr(args, k)}
     if args.eddy_order is not None and not 1 <= args.eddy_order <= MAX_EDDY_ORDER:
         raise UsageError(f"--eddy-order = {args.eddy_order}: must be in 1..{MAX_EDDY_ORDER}")
-    model, controller = load_inputs(args.model, args.controller, overrides)
+    if args.schedule and args.sweep:
+        raise UsageError("--sweep takes --controller, not --schedule (shfes-check FILE checks a schedule)")
+    model, controller, sched = load_inputs(args, overrides)
     rated = rated_rpm(model)
     check_speed("--speed", args.speed, rated)
     if args.sweep:
         parse_sweep(args.sweep, rated)
     theta = None
-    if args.schedule:
-        if args.sweep:
-            raise UsageError("--sweep takes --controller, not --schedule (shfes-check FILE checks a schedule)")
-        from shfes_opt.tuning.schedule import load_schedule
-        sched = load_schedule(args.schedule)
+    if sched is not None:
         controller = sched.structure
         with stage("interpolating the schedule"):
             theta = sched.theta(args.speed)
@@ -102,7 +105,7 @@ def _main(args) -> int:
         try:
             model = model.with_eddy_order(args.eddy_order)
         except ValueError as exc:  # e.g. --eddy-order above what the model's n_samples can fit
-            raise UsageError(f"{args.model}: {exc}") from None
+            raise UsageError(f"{model.path}: {exc}") from None
     from shfes_opt.parallel import single_blas_thread
     if speeds is not None:
         with locked_out_folder(args.out), single_blas_thread():
@@ -112,7 +115,7 @@ def _main(args) -> int:
 
 
 def _run(args, model, controller, speeds, theta=None) -> int:
-    from shfes_opt.files import project_path
+    from shfes_opt.files import project_name
     plant = build_plant_checked(model)
     if args.open_loop:
         from shfes_opt.openloop import open_loop_report
@@ -143,12 +146,12 @@ def _run(args, model, controller, speeds, theta=None) -> int:
         result = analyze(cl, args.speed, theta)
         if args.json:
             out = result.to_json()
-            out["controller"] = {"name": controller.name, "path": project_path(controller.path),
+            out["controller"] = {"name": controller.name, "path": project_name(controller.path),
                                  "sha256": controller.sha256}
-            out["model"] = {"name": model.name, "path": project_path(model.path), "sha256": model.sha256}
+            out["model"] = {"name": model.name, "path": project_name(model.path), "sha256": model.sha256}
         else:
-            head = (f"model {model.name} ({project_path(model.path)}); controller {controller.name} "
-                    f"({project_path(controller.path)})\n")
+            head = (f"model {model.name} ({project_name(model.path)}); controller {controller.name} "
+                    f"({project_name(controller.path)})\n")
             text = result.to_text()
     emit_json(out, "closed-loop report") if args.json else emit_text(text, "closed-loop report", head=head)
     return 0

@@ -14,8 +14,9 @@ import sys
 import time
 
 from shfes_opt.cli import (MAX_GRID_POINTS, MAX_OVERSPEED, Parser, UsageError, build_plant_checked, check_grid,
-                           check_input_file, check_speed, emit_text, rated_rpm, run, stage)
-from shfes_opt.model import DEFAULT_MODEL, MAX_EDDY_ORDER, PROJECT, project_name, project_path
+                           check_input_file, check_speed, emit_text, model_file, rated_rpm, run, stage)
+from shfes_opt.files import PROJECT, project_name
+from shfes_opt.model import DEFAULT_MODEL, MAX_EDDY_ORDER
 from shfes_opt.parallel import single_blas_thread
 
 
@@ -24,8 +25,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("files", nargs="+", metavar="FILE",
                    help="controller file(s) (TOML) or gain schedule(s) (schedule.json, checked with the "
                         "interpolated gains at every speed)")
-    p.add_argument("--model", help="plant description (default: with --claimed the model each file's claims name, "
-                                    f"else {DEFAULT_MODEL.relative_to(PROJECT)})")
+    p.add_argument("--model", help="plant description (default: the model each file's [claims] name, else "
+                                    f"{DEFAULT_MODEL.relative_to(PROJECT)})")
     p.add_argument("--from", dest="from_rpm", type=float, help="lowest speed [rpm] (default 2500)")
     p.add_argument("--to", dest="to_rpm", type=float,
                    help=f"highest speed [rpm] (default 5000; at most {MAX_OVERSPEED:g} x the model's rated speed)")
@@ -83,7 +84,7 @@ def _main(args) -> int:
         claims = c.claims if args.claimed else {}
         if args.claimed and not claims:
             raise UsageError(f"{c.path}: --claimed but the file has no [claims] table")
-        model_name = args.model or (str(project_path(claims["model"])) if "model" in claims else str(DEFAULT_MODEL))
+        model_name = model_file(args.model, c.claims)
         rated = rated_rpm(model_of(model_name))
         get = lambda key, default: (getattr(args, key) if getattr(args, key) is not None  # noqa: E731
                                     else claims.get(key, default))

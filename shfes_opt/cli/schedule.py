@@ -257,7 +257,7 @@ def _rows_csv(rows: list[dict]) -> bytes:
 def _schedule_body(sched, speeds, floors, model) -> dict:
     """``schedule.json``: the schedule with its structure file and the claims it was verified for (on `model`)."""
     from shfes_opt.control.controller import CLAIMABLE_FLOORS
-    from shfes_opt.model import project_name
+    from shfes_opt.files import project_name
     claims = {"from_rpm": float(min(speeds)), "to_rpm": float(max(speeds)), "min_damping": floors.min_damping,
               "zone": floors.zone, "headroom": floors.headroom,
               "floors": list(CLAIMABLE_FLOORS), "model": project_name(model.path)}

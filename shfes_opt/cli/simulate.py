@@ -24,9 +24,11 @@ import math
 import sys
 from pathlib import Path
 
+from shfes_opt.cli import model_file
+from shfes_opt.files import PROJECT
 from shfes_opt.model import DEFAULT_MODEL
 
-TUNING = Path(__file__).resolve().parents[2] / "tuning"
+TUNING = PROJECT / "tuning"
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -38,7 +40,8 @@ def _parser() -> argparse.ArgumentParser:
     g.add_argument("--schedule", help="gain schedule (schedule.json): gains interpolated at the speed")
     p.add_argument("--duration", type=float, help="simulated time [s] (default: the scenario's)")
     p.add_argument("--out", required=True, metavar="DIR", help="result folder")
-    p.add_argument("--model", default=str(DEFAULT_MODEL), help="plant description [default: %(default)s]")
+    p.add_argument("--model", help="plant description (default: the model the controller's or schedule's [claims] "
+                                    f"name, else {DEFAULT_MODEL.relative_to(PROJECT)})")
     p.add_argument("--method", choices=("modal", "cvodes"), default="modal", help="integration [default: modal]")
     p.add_argument("--substeps", type=int, default=1, help="plant steps per sample, modal method [default: 1]")
     p.add_argument("--rtol", type=float, default=1e-8, help="CVODES relative tolerance [default: 1e-8]")
@@ -105,7 +108,6 @@ def _main(args) -> int:
         raise ValueError(f"--rtol = {args.rtol!r}: must be in [1e-14, 1e-2]")
     out = _check_out(args.out)
     scenario = load_scenario(_scenario_path(args.scenario))
-    model = load_model(args.model)
     schedule, schedule_path, controller = None, "", None
     sched = args.schedule or (scenario.resolve(scenario.schedule) if scenario.schedule and not args.controller
                               else None)
@@ -115,8 +117,9 @@ def _main(args) -> int:
                   file=sys.stderr)
         schedule, schedule_path = load_schedule(sched), str(sched)
         controller = schedule.structure
-    elif args.controller:
-        controller = load_controller(args.controller)
+    else:
+        controller = load_controller(args.controller or scenario.resolve(scenario.controller))
+    model = load_model(model_file(args.model, schedule.meta.get("claims", {}) if schedule else controller.claims))
     settings = LoopSettings(substeps=args.substeps, jit=not args.no_jit)
     with single_blas_thread():
         if args.method == "cvodes":
@@ -139,14 +142,11 @@ def _main(args) -> int:
 
 def _reference(scenario, model, controller, schedule, schedule_path, args):
     """The CVODES reference run of a constant-speed scenario."""
-    from shfes_opt.control.controller import load_controller
     from shfes_opt.sim.reference import reference_run
     from shfes_opt.sim.result import SimulationResult, linear_verdict, prepare
     from shfes_opt.sim.summary import summarise
     if scenario.kind == "ramp":
         raise ValueError(f"--method cvodes: {scenario.path} is a speed ramp; the reference runs constant speeds")
-    if controller is None:
-        controller = load_controller(scenario.resolve(scenario.controller))
     loop, inputs, z_end, scenario = prepare(scenario, model, controller, schedule, args.duration)
     ts = reference_run(loop, inputs, rtol=args.rtol, atol=args.rtol * 1e-6)
     w = float(ts.omega[0])

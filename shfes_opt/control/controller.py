@@ -21,7 +21,7 @@ import numpy as np
 from shfes_opt.components.bearing import AXIS_GROUPS
 from shfes_opt.control.blocks import (CrossGains, DerivativeFilter, Digital, Lag, Lead, Lowpass, Notch, PDGains,
                                       pd_matrices)
-from shfes_opt.model import project_path
+from shfes_opt.files import project_file
 from shfes_opt.params import ModelError, Provenance, Section, open_parameter_file
 from shfes_opt.ranges import CONTROLLER_RANGES
 
@@ -279,7 +279,7 @@ CLAIMABLE_FLOORS = ("stability", "damping", "zone", "headroom")
 
 def claimed_model(name: Any, error: Callable[[str], Exception]) -> str:
     """A claim's ``model``: the plant description the claims hold on (relative to the project root)."""
-    if not isinstance(name, str) or not name or not project_path(name).is_file():
+    if not isinstance(name, str) or not name or not project_file(name).is_file():
         raise error("expected the name of a model file (relative to the project root)")
     return name
 

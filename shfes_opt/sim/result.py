@@ -40,7 +40,7 @@ class SimulationResult:
     # ---- files -------------------------------------------------------------------------------------------------
     def files(self, decimate: int = 5, csv: bool = False) -> dict[str, bytes]:
         """The result folder's files (name -> bytes)."""
-        from shfes_opt.files import project_path
+        from shfes_opt.files import project_name
         ts = self.series
         sl = slice(None, None, max(int(decimate), 1))
         arrays = {"t": ts.t[sl], "omega": ts.omega[sl], "u_target": ts.u_target[sl]}
@@ -49,10 +49,10 @@ class SimulationResult:
         buf = io.BytesIO()
         np.savez_compressed(buf, **arrays)
         summary = dict(self.summary, files={
-            "scenario": project_path(self.scenario.path), "scenario_sha256": self.scenario.sha256,
-            "controller": project_path(self.controller.path), "controller_sha256": self.controller.sha256,
-            "schedule": project_path(self.schedule_path) if self.schedule_path else None,
-            "model": project_path(self.model.path), "model_sha256": self.model.sha256,
+            "scenario": project_name(self.scenario.path), "scenario_sha256": self.scenario.sha256,
+            "controller": project_name(self.controller.path), "controller_sha256": self.controller.sha256,
+            "schedule": project_name(self.schedule_path) if self.schedule_path else None,
+            "model": project_name(self.model.path), "model_sha256": self.model.sha256,
             "timeseries": "timeseries.npz", "timeseries_decimation": int(decimate),
             "timeseries_units": "SI (s, rad/s, V, rad, m, A, N); axes theta_x, theta_y, x, y, z"})
         out = {"summary.json": (json.dumps(summary, indent=1, default=_json_default) + "\n").encode(),

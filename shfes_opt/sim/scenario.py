@@ -18,7 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from shfes_opt.model import project_path
+from shfes_opt.files import project_file
 from shfes_opt.params import ModelError, Section, open_parameter_file
 from shfes_opt.ranges import SCENARIO_RANGES
 
@@ -54,14 +54,14 @@ class Scenario:
 
     def resolve(self, path: str) -> Path:
         """A file named in the scenario: relative to the project root."""
-        return project_path(path)
+        return project_file(path)
 
 
 def _path_string(sec: Section, key: str, allow_empty: bool = False) -> str:
     value = sec.string(key)
     if not value and allow_empty:
         return ""
-    if not project_path(value).is_file():
+    if not project_file(value).is_file():
         raise sec.error(key, value, "no such file (paths are relative to the project root)")
     return value
 

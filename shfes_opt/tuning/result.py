@@ -15,8 +15,8 @@ from shfes_opt.evaluation.check import Floors, check, speed_grid
 from shfes_opt.closedloop import build_closed_loop
 from shfes_opt.components.bearing import AXIS_NAMES
 from shfes_opt.control.controller import CLAIMABLE_FLOORS, Controller
-from shfes_opt.model import RPM, ModelParams, project_name
-from shfes_opt.files import png_bytes
+from shfes_opt.files import png_bytes, project_name
+from shfes_opt.model import RPM, ModelParams
 from shfes_opt.params import Provenance
 from shfes_opt.plant import build_plant
 from shfes_opt.tuning.goals import AmplifierHeadroom, MinDamping

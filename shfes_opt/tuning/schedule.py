@@ -55,8 +55,8 @@ class GainSchedule:
         return np.where(self.log, geometric, (1 - w) * a + w * b)
 
     def to_json(self) -> dict:
-        from shfes_opt.files import project_path
-        return dict(self.meta, kind=KIND, structure=project_path(self.structure.path),
+        from shfes_opt.files import project_name
+        return dict(self.meta, kind=KIND, structure=project_name(self.structure.path),
                     structure_sha256=self.structure.sha256,
                     parameters=self.structure.parameter_names(), log=[bool(b) for b in self.log],
                     design_speeds_rpm=[float(s) for s in self.design_rpm],
