@@ -373,12 +373,15 @@ def test_findings_of_issue_9_command_lines(cmd, argv):
     _assert_contract(status, out, err, seconds, bound=10.0)
 
 
-def test_a_second_writer_is_refused_before_computing(tmp_path):
+@pytest.mark.parametrize("cmd,argv", [("analyze", ["--controller", MIMO, "--sweep", "0:100:50"]),
+                                      ("simulate", ["liftup", "--duration", "0.01", "--quiet"])])
+def test_a_second_writer_is_refused_before_computing(tmp_path, cmd, argv):
+    from shfes_opt.cli.simulate import main as simulate_main
     from shfes_opt.files import locked_out_folder
-    out = tmp_path / "sweep"
+    out = tmp_path / "result"
     with locked_out_folder(out):
-        status, stdout, err, seconds = _edge(lambda: analyze_main(
-            ["--controller", MIMO, "--sweep", "0:100:50", "--out", str(out)]))
+        main = {**MAINS, "simulate": simulate_main}[cmd]
+        status, stdout, err, seconds = _edge(lambda: main(argv + ["--out", str(out)]))
     assert status == EXIT_BAD_INPUT and "another run is writing" in err and seconds < 5.0, err
     _assert_contract(status, stdout, err, seconds)
     assert not out.exists() and not list(tmp_path.iterdir())      # nothing written, the lock file gone

@@ -31,7 +31,7 @@ import numpy as np
 from shfes_opt.cli.tune import SCHEDULE_SPEC
 from shfes_opt.model import DEFAULT_MODEL
 from shfes_opt.cli import MAX_OVERSPEED, Parser, UsageError, check_grid, check_speed, rated_rpm, run, stage
-from shfes_opt.files import locked_out_folder
+from shfes_opt.files import locked_out_folder, write_folder
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -132,7 +132,7 @@ def _run(args, spec, model, designs, out: Path) -> int:
              "spec.toml": Path(spec.path).read_bytes(), "model.resolved.json": R.to_json(model.resolved()),
              "report.json": R.to_json(report)}
     files.update(_figures(grid, rows, sched, free, idx))
-    R.write_folder(out, files)
+    write_folder(out, files)
     print(f"shfes-schedule: {len(speeds)} design points {min(speeds):g}-{max(speeds):g} rpm tuned in "
           f"{report['wall_s']:.0f} s; interpolated schedule verified every 10 rpm ({grid.size} speeds, fitted and "
           f"exact eddy): worst damping {verdict.worst['min_damping_ratio']:.4f}, sensitivity "

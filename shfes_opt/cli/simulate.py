@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 
 from shfes_opt.cli import model_file
-from shfes_opt.files import PROJECT
+from shfes_opt.files import PROJECT, locked_out_folder
 from shfes_opt.model import DEFAULT_MODEL
 
 TUNING = PROJECT / "tuning"
@@ -50,22 +50,6 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-jit", action="store_true", help="do not compile the step (slower; no C compiler needed)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
-
-
-def _check_out(target: str) -> Path:
-    """Refuse an unusable result folder before anything is computed."""
-    import os
-    t = Path(target)
-    if t.name in ("", ".", ".."):
-        raise ValueError(f"--out = {t}: name a result folder")
-    if t.exists() and not t.is_dir():
-        raise ValueError(f"--out = {t}: exists and is not a folder")
-    parent = t.absolute().parent
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
-        raise ValueError(f"--out = {t}: {parent} is not a writable folder")
-    return t
 
 
 def _scenario_path(name: str) -> Path:
@@ -106,7 +90,7 @@ def _main(args) -> int:
         raise ValueError(f"--decimate = {args.decimate}: must be in 1..1000")
     if not (math.isfinite(args.rtol) and 1e-14 <= args.rtol <= 1e-2):
         raise ValueError(f"--rtol = {args.rtol!r}: must be in [1e-14, 1e-2]")
-    out = _check_out(args.out)
+    out_folder = locked_out_folder(args.out)     # refuses an unusable --out before anything is read
     scenario = load_scenario(_scenario_path(args.scenario))
     schedule, schedule_path, controller = None, "", None
     sched = args.schedule or (scenario.resolve(scenario.schedule) if scenario.schedule and not args.controller
@@ -121,7 +105,7 @@ def _main(args) -> int:
         controller = load_controller(args.controller or scenario.resolve(scenario.controller))
     model = load_model(model_file(args.model, schedule.meta.get("claims", {}) if schedule else controller.claims))
     settings = LoopSettings(substeps=args.substeps, jit=not args.no_jit)
-    with single_blas_thread():
+    with out_folder as out, single_blas_thread():
         if args.method == "cvodes":
             result = _reference(scenario, model, controller, schedule, schedule_path, args)
         else:

@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 
 from shfes_opt.cli import MAX_OVERSPEED, Parser, UsageError, check_speed, rated_rpm, run, stage
-from shfes_opt.files import locked_out_folder
+from shfes_opt.files import locked_out_folder, write_folder
 from shfes_opt.model import DEFAULT_MODEL
 
 DEFAULT_SPEC = Path(__file__).resolve().parents[2] / "tuning" / "full-speed.toml"
@@ -119,7 +119,7 @@ def _run(args, spec, model, design: float, out: Path) -> int:
                  "model.resolved.json": R.to_json(model.resolved())}
         files.update(R.figures(cl_before, cl_after, design))
         require_finite(rep, "report.json")
-        R.write_folder(out, files)
+        write_folder(out, files)
     sens = after.get("sensitivity_peak", {})
     if not res.success:
         print(f"shfes-tune: {res.status}: every constraint is met ({res.returned}), but optimality is not proven")

@@ -74,10 +74,10 @@ class SimulationResult:
         return out
 
     def save(self, out_dir: str | Path, decimate: int = 5, csv: bool = False) -> None:
-        """Write the result folder whole (built beside it and swapped into place)."""
-        bad = [k for k, v in _flat(self.summary) if isinstance(v, float) and not np.isfinite(v)]
-        if bad:
-            raise ArithmeticError(f"summary.json: non-finite value at {bad[0]}")
+        """Write the result folder whole (:func:`shfes_opt.files.write_folder`: built beside it and swapped into
+        place; a summary holding NaN or infinity is refused, :class:`shfes_opt.files.NonFiniteOutput`)."""
+        from shfes_opt.files import require_finite, write_folder
+        require_finite(self.summary, "summary.json")
         write_folder(out_dir, self.files(decimate=decimate, csv=csv))
 
     # ---- figures -------------------------------------------------------------------------------------------------
@@ -160,46 +160,6 @@ class SimulationResult:
                 a.grid(alpha=0.3)
             figs["target.png"] = fig
         return figs
-
-
-def _flat(obj, where=""):
-    if isinstance(obj, dict):
-        for k, v in obj.items():
-            yield from _flat(v, f"{where}.{k}" if where else str(k))
-    elif isinstance(obj, (list, tuple)):
-        for i, v in enumerate(obj):
-            yield from _flat(v, f"{where}[{i}]")
-    else:
-        yield where, obj
-
-
-def write_folder(target: str | Path, files: dict[str, bytes]) -> None:
-    """Write ``files`` as the folder ``target`` whole: built in a fresh folder beside it, then renamed into place
-    (the previous folder, if any, is moved aside first and removed after)."""
-    import os
-    import shutil
-    import tempfile
-    target = Path(target)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
-    try:
-        for name, blob in files.items():
-            with open(tmp / name, "wb") as fh:
-                fh.write(blob)
-                fh.flush()
-                os.fsync(fh.fileno())
-        os.chmod(tmp, 0o755)
-        old = None
-        if target.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))
-            os.rmdir(old)
-            os.replace(target, old)
-        os.replace(tmp, target)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
 
 
 def _png(fig) -> bytes:

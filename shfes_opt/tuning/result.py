@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from pathlib import Path
 
 import numpy as np
 
@@ -188,13 +187,6 @@ def figures(cl_before, cl_after, rpm: float) -> dict[str, bytes]:
         ax.legend(fontsize=7)
     out["amplifiers.png"] = png_bytes(fig, FIGURE_DPI)
     return out
-
-
-def write_folder(target: Path, files: dict[str, bytes]) -> None:
-    """Write ``files`` into a fresh folder beside ``target`` and swap it into place: the previous folder is
-    replaced whole, or left untouched if anything fails first (:func:`shfes_opt.files.write_folder`)."""
-    from shfes_opt.files import write_folder as _write_folder
-    _write_folder(target, files)
 
 
 def to_json(obj) -> bytes:
