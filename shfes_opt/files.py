@@ -1,5 +1,6 @@
 """Atomic writing of result files and folders: a file is whole or absent, never half-written; a result folder is
-the previous one or the new one, never a mixture, and has one writer at a time."""
+the previous one or the new one, never a mixture, and has one writer at a time. Also the names of files inside
+files (scenarios, claims, result records): relative to the project root."""
 
 from __future__ import annotations
 

@@ -77,7 +77,7 @@ class OpenLoopReport:
                  + ", ".join(f"{k} {v}" for k, v in self.states.items() if v),
                  "",
                  f"housing (stator alone): axial {self.housing_modes_hz['axial']:.1f} Hz, "
-                 f"moment {self.housing_modes_hz['moment']:.1f} Hz (paper Table 4: {self.housing_targets_hz[0]:g}, "
+                 f"moment {self.housing_modes_hz['moment']:.1f} Hz (calibration targets, Table 4: {self.housing_targets_hz[0]:g}, "
                  f"{self.housing_targets_hz[1]:g}); first modes "
                  + ", ".join(f"{f:.1f}" for f in self.housing_modes_hz["all"][:8]) + " Hz"]
         for g, e in self.eddy.items():

@@ -103,8 +103,8 @@ def test_committed_results_were_made_from_the_committed_files():
 def _with_claims(tmp_path, extra: str) -> Path:
     """tuning/baseline-mimo.toml with its claims narrowed to 5000 rpm and ``extra`` lines added to them."""
     text = (TUNING / "baseline-mimo.toml").read_text()
-    text = re.sub(r"from_rpm = 0\nto_rpm = 5000\n", "from_rpm = 5000\nto_rpm = 5000\n" + extra, text, count=1)
-    assert extra in text
+    text, n = re.subn(r"from_rpm = 0\nto_rpm = 5000\n", "from_rpm = 5000\nto_rpm = 5000\n" + extra, text, count=1)
+    assert n == 1
     path = tmp_path / "mimo.toml"
     path.write_text(text)
     return path
@@ -131,6 +131,14 @@ def test_claimed_model_that_is_not_a_file_is_refused(tmp_path, capsys, value):
     assert check_main([str(path), "--claimed"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(path) in err[0] and "claims.model" in err[0]
+
+
+def test_model_option_stands_in_for_a_claimed_model_that_is_gone(tmp_path, capsys):
+    """A controller whose claimed model was renamed or moved still runs with --model (and names what it ran on)."""
+    path = _with_claims(tmp_path, 'model = "models/renamed.toml"\n')
+    default = str(TUNING.parent / "models" / "shfes-100kwh.toml")
+    assert check_main([str(path), "--claimed", "--no-exact-eddy", "--model", default]) == 0
+    assert "on models/shfes-100kwh.toml" in capsys.readouterr().out
 
 
 def test_analyze_and_simulate_run_a_controller_on_the_model_its_claims_name(tmp_path, capsys):

@@ -393,9 +393,9 @@ def test_committed_liftup_regenerates_from_its_committed_inputs(tmp_path):
     old_s, new_s = (numbers(json.loads((d / "summary.json").read_text())) for d in (ref, new))
     assert old_s.keys() == new_s.keys()
     for k, v in old_s.items():
-        if isinstance(v, float) and not isinstance(v, bool):
+        if isinstance(v, float):
             assert new_s[k] == pytest.approx(v, rel=1e-6, abs=1e-12), k
-        elif k != ".files.model":          # the model's path as given
+        else:
             assert new_s[k] == v, k
 
 

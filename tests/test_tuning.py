@@ -237,24 +237,39 @@ def test_default_spec_tunes_at_5000(tmp_path):
 TUNE_RESULTS = sorted(p.parent.name for p in (TUNING.parent / "results").glob("tune-*/report.json"))
 
 
+def _regenerate_tune_lines() -> dict[str, dict[str, str]]:
+    """results/regenerate.sh's shfes-tune lines: result folder -> its --spec, --model (the commands' defaults
+    where not given)."""
+    import shlex
+    text = (TUNING.parent / "results" / "regenerate.sh").read_text().replace("\\\n", " ")
+    lines = {}
+    for line in text.splitlines():
+        if line.startswith("shfes-tune "):
+            words = shlex.split(line)
+            opt = {w: words[i + 1] for i, w in enumerate(words[:-1]) if w.startswith("--")}
+            lines[opt.get("--out", "results/tune-5000")] = {"spec": opt.get("--spec", "tuning/full-speed.toml"),
+                                                            "model": opt.get("--model", "models/shfes-100kwh.toml")}
+    return lines
+
+
 @pytest.mark.parametrize("folder", TUNE_RESULTS)
 def test_committed_tune_result_was_made_from_the_committed_files(folder):
-    """Each committed tuning result holds the hashes of today's spec, start controller and model (re-run its line
-    of results/regenerate.sh after changing any of them), and its controller claims what it verified, on the
-    model it was tuned for."""
+    """Each committed tuning result was made by its line of results/regenerate.sh from today's files: the spec,
+    start controller and model hashes are those of the files that line names (re-run it after changing any of
+    them), and its controller claims what it verified, on that model."""
     import hashlib
-    from shfes_opt.files import project_file
     sha = lambda p: hashlib.sha256(p.read_bytes()).hexdigest()  # noqa: E731
-    out = TUNING.parent / "results" / folder
+    root = TUNING.parent
+    out = root / "results" / folder
+    line = _regenerate_tune_lines()[f"results/{folder}"]
     rep = json.loads((out / "report.json").read_text())
-    by_hash = {sha(f): f for f in TUNING.glob("*.toml")}
-    spec_file = by_hash.get(rep["spec_sha256"])
-    assert spec_file is not None, f"{folder}: its spec is none of today's tuning/ files"
+    spec_file = root / line["spec"]
+    assert rep["spec_sha256"] == sha(spec_file)
     assert (out / "spec.toml").read_bytes() == spec_file.read_bytes()
-    spec = load_spec(spec_file)
-    assert rep["start_controller_sha256"] == sha(Path(spec.start.path))
+    assert rep["start_controller_sha256"] == sha(Path(load_spec(spec_file).start.path))
+    assert rep["model_sha256"] == sha(root / line["model"])
     ctrl = load_controller(out / "controller.toml")
-    assert rep["model_sha256"] == sha(project_file(ctrl.claims["model"]))
+    assert ctrl.claims["model"] == line["model"]
     assert (ctrl.claims["from_rpm"], ctrl.claims["to_rpm"]) == tuple(rep["verification"]["band_rpm"])
     assert rep["verification"]["passed"] and rep["worst_sensitivity_peak"] <= 3.0
 

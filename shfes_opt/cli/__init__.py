@@ -151,14 +151,21 @@ def check_input_file(path: str) -> None:
     read_input_file(path)
 
 
-def model_file(explicit: str | None, claims: dict) -> str:
-    """The plant a command runs a controller on: ``--model`` when given, else the model the controller's (or
-    schedule's) claims name, else the default model."""
+def model_file(explicit: str | None, claims: dict, owner: str) -> str:
+    """The plant a command runs a controller on: ``--model`` when given, else the model the claims of the
+    controller or schedule file ``owner`` name (ModelError naming ``owner`` and ``claims.model`` when there is no
+    such file), else the default model."""
     from shfes_opt.files import project_file
     from shfes_opt.model import DEFAULT_MODEL
-    if explicit:
+    if explicit is not None:
         return explicit
-    return str(project_file(claims["model"])) if "model" in claims else str(DEFAULT_MODEL)
+    if "model" not in claims:
+        return str(DEFAULT_MODEL)
+    path = project_file(claims["model"])
+    if not path.is_file():
+        raise ModelError(owner, "claims.model", claims["model"],
+                         f"no such model file {path} (names are relative to the project root; --model FILE overrides)")
+    return str(path)
 
 
 def rated_rpm(model) -> float:

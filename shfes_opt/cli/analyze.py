@@ -67,8 +67,8 @@ def load_inputs(args, overrides: dict):
     from shfes_opt.tuning.schedule import load_schedule
     controller = load_controller(args.controller) if args.controller else None
     sched = load_schedule(args.schedule) if args.schedule else None
-    claims = sched.meta.get("claims", {}) if sched else controller.claims if controller else {}
-    model = load_model(model_file(args.model, claims))
+    owner = sched or controller
+    model = load_model(model_file(args.model, owner.claims if owner else {}, args.schedule or args.controller))
     if overrides:
         model = model.with_options(**overrides)
     return model, controller, sched

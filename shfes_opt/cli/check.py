@@ -3,7 +3,7 @@
 Exit status: 0 when every speed meets every floor, 1 with a table of the speeds and quantities that fall short, 2 on
 a bad file or argument, 3 when the model could not be evaluated. With ``--claimed`` the range and floors come from
 the controller file's ``[claims]`` table (what the file says it passes); CI runs that on every committed controller
-that has one.
+that has one. The plant is the model the claims name, with or without ``--claimed`` (``--model`` overrides).
 """
 
 from __future__ import annotations
@@ -84,7 +84,7 @@ def _main(args) -> int:
         claims = c.claims if args.claimed else {}
         if args.claimed and not claims:
             raise UsageError(f"{c.path}: --claimed but the file has no [claims] table")
-        model_name = model_file(args.model, c.claims)
+        model_name = model_file(args.model, c.claims, c.path)
         rated = rated_rpm(model_of(model_name))
         get = lambda key, default: (getattr(args, key) if getattr(args, key) is not None  # noqa: E731
                                     else claims.get(key, default))
@@ -131,7 +131,7 @@ def _load(path: str):
     from shfes_opt.tuning.schedule import load_schedule
     if path.endswith(".json"):
         sched = load_schedule(path)
-        structure = dataclasses.replace(sched.structure, path=path, claims=sched.meta.get("claims", {}))
+        structure = dataclasses.replace(sched.structure, path=path, claims=sched.claims)
         return structure, sched.theta
     return load_controller(path), None
 

@@ -31,7 +31,7 @@ import numpy as np
 from shfes_opt.cli.tune import SCHEDULE_SPEC
 from shfes_opt.model import DEFAULT_MODEL
 from shfes_opt.cli import MAX_OVERSPEED, Parser, UsageError, check_grid, check_speed, rated_rpm, run, stage
-from shfes_opt.files import locked_out_folder, write_folder
+from shfes_opt.files import PROJECT, locked_out_folder, write_folder
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -41,7 +41,8 @@ def _parser() -> argparse.ArgumentParser:
                    help=f"highest design speed [rpm] (5000; at most {MAX_OVERSPEED:g} x the model's rated speed)")
     p.add_argument("--step", type=float, default=250.0, help="design-speed step [rpm] (250)")
     p.add_argument("--spec", default=str(SCHEDULE_SPEC), help="tuning specification [default: %(default)s]")
-    p.add_argument("--model", default=str(DEFAULT_MODEL), help="plant description")
+    p.add_argument("--model", default=str(DEFAULT_MODEL),
+                   help=f"plant description [default: {DEFAULT_MODEL.relative_to(PROJECT)}]")
     p.add_argument("--out", metavar="DIR", help="result folder (default: results/schedule-FROM-TO)")
     p.add_argument("--jobs", type=int, default=1, help="processes: 2 tunes the two chains at once (1)")
     p.add_argument("--max-iter", type=int, help="IPOPT iterations per design point (default: the spec's)")
@@ -174,8 +175,7 @@ def _unmet_designs(designs, results) -> bool:
         if rpm not in results:
             print(f"  {rpm:g} rpm: not reached (both chains stopped before it)")
             continue
-        print(f"  {rpm:g} rpm ({results[rpm][0].status}): " + "; ".join(
-            f"{n.split(': ')[1]} at {n.split(': ')[0]} {g:+.3g}" for n, g in sorted(fl, key=lambda r: -r[1])[:4]))
+        print(f"  {rpm:g} rpm ({results[rpm][0].status}): {_worst(fl)}")
     return True
 
 
@@ -256,19 +256,16 @@ def _rows_csv(rows: list[dict]) -> bytes:
 
 def _schedule_body(sched, speeds, floors, model) -> dict:
     """``schedule.json``: the schedule with its structure file and the claims it was verified for (on `model`)."""
-    from shfes_opt.control.controller import CLAIMABLE_FLOORS
-    from shfes_opt.files import project_name
-    claims = {"from_rpm": float(min(speeds)), "to_rpm": float(max(speeds)), "min_damping": floors.min_damping,
-              "zone": floors.zone, "headroom": floors.headroom,
-              "floors": list(CLAIMABLE_FLOORS), "model": project_name(model.path)}
-    return dict(sched.to_json(), structure_file="structure.toml", claims=claims)
+    from shfes_opt.tuning import result as R
+    return dict(sched.to_json(), structure_file="structure.toml",
+                claims=R.claims(model, floors, min(speeds), max(speeds)))
 
 
 #: rounds of adding a design point midway where the interpolated schedule falls short
 MAX_REFINEMENTS = 2
 
 
-def _refine(short, speeds, results, spec, base, args, done) -> list[float]:
+def _refine(short, speeds, results, spec, base, args, done) -> list[float] | None:
     """Tune a design point midway in every design interval holding a speed that falls short (warm-started
     from the interval's end nearer to its first such speed); the new speeds ([] when no interval can be split),
     or None, after saying so, when an added point cannot be met."""
@@ -286,12 +283,16 @@ def _refine(short, speeds, results, spec, base, args, done) -> list[float]:
         done(mid, res, f"refinement from {near:g}")
         if not _ok(res):
             print(f"shfes-schedule: the interpolated schedule fails between {a:g} and {b:g} rpm, and the design "
-                  f"point added at {mid:g} rpm is not met ({res.status}; nothing written): " + "; ".join(
-                      f"{n.split(': ')[1]} at {n.split(': ')[0]} {g:+.3g}"
-                      for n, g in sorted(_failing(res), key=lambda r: -r[1])[:4]))
+                  f"point added at {mid:g} rpm is not met ({res.status}; nothing written): {_worst(_failing(res))}")
             return None
         added.append(mid)
     return added
+
+
+def _worst(failing: list) -> str:
+    """The four worst of ``(name, value)`` constraints as 'quantity at scenario +value' (names 'scenario: qty')."""
+    return "; ".join(f"{n.split(': ')[1]} at {n.split(': ')[0]} {g:+.3g}"
+                     for n, g in sorted(failing, key=lambda r: -r[1])[:4])
 
 
 def _failing(res) -> list:

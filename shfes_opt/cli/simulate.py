@@ -103,7 +103,8 @@ def _main(args) -> int:
         controller = schedule.structure
     else:
         controller = load_controller(args.controller or scenario.resolve(scenario.controller))
-    model = load_model(model_file(args.model, schedule.meta.get("claims", {}) if schedule else controller.claims))
+    owner = schedule or controller
+    model = load_model(model_file(args.model, owner.claims, schedule_path or controller.path))
     settings = LoopSettings(substeps=args.substeps, jit=not args.no_jit)
     with out_folder as out, single_blas_thread():
         if args.method == "cvodes":

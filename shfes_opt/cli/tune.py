@@ -17,11 +17,11 @@ import sys
 from pathlib import Path
 
 from shfes_opt.cli import MAX_OVERSPEED, Parser, UsageError, check_speed, rated_rpm, run, stage
-from shfes_opt.files import locked_out_folder, write_folder
+from shfes_opt.files import PROJECT, locked_out_folder, write_folder
 from shfes_opt.model import DEFAULT_MODEL
 
-DEFAULT_SPEC = Path(__file__).resolve().parents[2] / "tuning" / "full-speed.toml"
-SCHEDULE_SPEC = Path(__file__).resolve().parents[2] / "tuning" / "schedule.toml"
+DEFAULT_SPEC = PROJECT / "tuning" / "full-speed.toml"
+SCHEDULE_SPEC = PROJECT / "tuning" / "schedule.toml"
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -31,7 +31,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--spec", default=str(DEFAULT_SPEC), help="tuning specification [default: %(default)s]")
     p.add_argument("--from", dest="start", metavar="CONTROLLER",
                    help="start controller file (structure and starting point; default: the spec's)")
-    p.add_argument("--model", default=str(DEFAULT_MODEL), help="plant description [default: %(default)s]")
+    p.add_argument("--model", default=str(DEFAULT_MODEL),
+                   help=f"plant description [default: {DEFAULT_MODEL.relative_to(PROJECT)}]")
     p.add_argument("--out", metavar="DIR", help="result folder (default: results/tune-SPEED)")
     p.add_argument("--max-iter", type=int, help="IPOPT iterations (default: the spec's)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
@@ -113,7 +114,7 @@ def _run(args, spec, model, design: float, out: Path) -> int:
                 "plants": {p.label: p.factors for p in spec.plants},
                 "variables": {v.name: float(x) for v, x in zip(spec.variables, res.theta[prob.free])}}
         rep = R.report(res, verification, before, after, meta)
-        files = {"controller.toml": (R.claims_toml(model, floors, band[0], band[1]) + tuned.save_toml()).encode(),
+        files = {"controller.toml": (R.claims_toml(R.claims(model, floors, band[0], band[1])) + tuned.save_toml()).encode(),
                  "report.json": R.to_json(rep), "spec.toml": Path(spec.path).read_bytes(),
                  "start-controller.toml": Path(spec.start.path).read_bytes(),
                  "model.resolved.json": R.to_json(model.resolved())}

@@ -21,7 +21,6 @@ import numpy as np
 from shfes_opt.components.bearing import AXIS_GROUPS
 from shfes_opt.control.blocks import (CrossGains, DerivativeFilter, Digital, Lag, Lead, Lowpass, Notch, PDGains,
                                       pd_matrices)
-from shfes_opt.files import project_file
 from shfes_opt.params import ModelError, Provenance, Section, open_parameter_file
 from shfes_opt.ranges import CONTROLLER_RANGES
 
@@ -278,8 +277,10 @@ CLAIMABLE_FLOORS = ("stability", "damping", "zone", "headroom")
 
 
 def claimed_model(name: Any, error: Callable[[str], Exception]) -> str:
-    """A claim's ``model``: the plant description the claims hold on (relative to the project root)."""
-    if not isinstance(name, str) or not name or not project_file(name).is_file():
+    """A claim's ``model``: the name of the plant description the claims hold on (relative to the project root;
+    whether the file exists is asked where it is used, :func:`shfes_opt.cli.model_file`, so ``--model`` can stand
+    in for a model renamed or moved)."""
+    if not isinstance(name, str) or not name:
         raise error("expected the name of a model file (relative to the project root)")
     return name
 

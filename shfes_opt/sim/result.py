@@ -77,7 +77,7 @@ class SimulationResult:
         """Write the result folder whole (:func:`shfes_opt.files.write_folder`: built beside it and swapped into
         place; a summary holding NaN or infinity is refused, :class:`shfes_opt.files.NonFiniteOutput`)."""
         from shfes_opt.files import require_finite, write_folder
-        require_finite(self.summary, "summary.json")
+        require_finite(self.summary, "summary.json")    # names the place; write_folder's parse only the file
         write_folder(out_dir, self.files(decimate=decimate, csv=csv))
 
     # ---- figures -------------------------------------------------------------------------------------------------
@@ -226,8 +226,8 @@ def prepare(scenario: Scenario, model: ModelParams, controller: Controller, sche
     if abs(scenario.initial_radial_m) >= clearance:
         from shfes_opt.params import ModelError
         raise ModelError(scenario.path, "run.initial_radial_m", scenario.initial_radial_m,
-                         f"must lie inside the model's catcher.radial_clearance_m = {clearance:g} m (the rotor "
-                         "cannot start inside the catcher ring)")
+                         f"must lie inside the model's catcher.radial_clearance_m = {clearance:g} m ({model.path}; "
+                         "the rotor cannot start inside the catcher ring)")
     plant = build_plant(model)
     s = settings or LoopSettings()
     s = replace(s, runout_scale=scenario.runout_scale, imbalance_scale=scenario.imbalance_scale)

@@ -54,11 +54,17 @@ def tuned_controller(spec: TuningSpec, theta: np.ndarray, label: str) -> Control
                                description=f"{start.description}; tuned by shfes-tune ({label})", path="", sha256="")
 
 
-def claims_toml(model: ModelParams, floors: Floors, lo: float, hi: float) -> str:
-    """The ``[claims]`` table of a tuned controller: the verified band and floors, on the model file tuned for."""
-    return ("[claims]\n" f"from_rpm = {lo:g}\n" f"to_rpm = {hi:g}\n" f"min_damping = {floors.min_damping:g}\n"
-            f'zone = "{floors.zone}"\n' f"headroom = {floors.headroom:g}\n"
-            f"floors = {json.dumps(list(CLAIMABLE_FLOORS))}\n" f"model = {json.dumps(project_name(model.path))}\n\n")
+def claims(model: ModelParams, floors: Floors, lo: float, hi: float) -> dict:
+    """What a verification over ``lo``..``hi`` rpm established: the band, the floors and the model file it ran on
+    (a controller's ``[claims]``, a schedule's ``claims``)."""
+    return {"from_rpm": float(lo), "to_rpm": float(hi), "min_damping": floors.min_damping, "zone": floors.zone,
+            "headroom": floors.headroom, "floors": list(CLAIMABLE_FLOORS), "model": project_name(model.path)}
+
+
+def claims_toml(table: dict) -> str:
+    """The ``[claims]`` table of a controller file (numbers as ``%g``, strings and lists as JSON)."""
+    lines = [f"{k} = {v:g}" if isinstance(v, float) else f"{k} = {json.dumps(v)}" for k, v in table.items()]
+    return "[claims]\n" + "\n".join(lines) + "\n\n"
 
 
 def spec_floors(spec: TuningSpec) -> Floors:

@@ -42,6 +42,11 @@ class GainSchedule:
         return cls(structure, np.asarray(design_rpm, float)[order], thetas[order], np.all(thetas > 0, axis=0),
                    dict(meta or {}))
 
+    @property
+    def claims(self) -> dict:
+        """What the schedule's verification established (``schedule.json``'s ``claims``), as a controller's."""
+        return self.meta.get("claims", {})
+
     def theta(self, rpm: float) -> np.ndarray:
         """The interpolated tuning vector at ``rpm`` [rpm] (see the module docstring); a design speed gives its
         design exactly, speeds outside the range the end design."""
