@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Regenerate every committed result folder from the committed inputs (models/, tuning/), in dependency order:
 # the schedule starts from results/tune-5000/controller.toml and the ramp simulations use the schedule.
-# About 8 minutes on 2 cores (8 min 15 s measured; the schedule is 6 1/2 of them). Every file comes out
-# byte-identical except wall times and real-time factors (tests/test_simulate.py re-runs the lift-up and compares).
+# About 8 minutes on 2 cores (8 min 13-27 s in four runs; the schedule is 6 1/4 of them). On the same machine
+# every file comes out byte-identical except wall times and real-time factors (another compiler or BLAS may round
+# the last bits differently: tests/test_simulate.py re-runs the lift-up and compares to 1e-6).
 #   bash results/regenerate.sh            (from the project root, with the package installed)
 set -euo pipefail
 cd "$(dirname "$0")/.."

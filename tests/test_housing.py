@@ -14,8 +14,8 @@ from shfes_opt.components import housing_modes as modes
 from shfes_opt.model import DEFAULT_MODEL, load_model
 
 MODELS = DEFAULT_MODEL.parent
-#: The default model (stiffness factors 4.89 and 11.4 on one I-beam section and one wall strip) and the near-1
-#: variant (member sections for which the calibration needs factors 1.18 and 1.17).
+#: The default model (one I-beam section and one wall strip, large stiffness factors) and the near-1 variant
+#: (member sections for which the calibration needs factors near 1).
 MODEL_FILES = (DEFAULT_MODEL, MODELS / "shfes-100kwh-near1.toml")
 
 WEIGHT_N = 5443 * 9.81          # Table 1's mass; the model files' calibration load
@@ -78,9 +78,12 @@ def test_bearing_octagon_nodes_at_table3_angles(model):
         assert math.hypot(x, y) == pytest.approx(p.bearing_radius_m, rel=1e-12)
         assert z == pytest.approx(p.column_height_m - p.hanger_length_m, rel=1e-12)
     assert np.allclose(model.bearing_centre_m[:2], 0.0, atol=1e-12)
-    band = [e for e in model.elements if e[2] == "band"]
-    ring = {frozenset(e[:2]) for e in band}
-    assert len(ring) == 8 and set().union(*ring) == set(hsg.BEARING_NODES)   # the band joins the octagon's nodes
+    band = [e for e in model.elements if e[2] == "band"]        # 8 chords of the bearing circle, in its plane
+    assert len(band) == 8
+    for a, b, _ in band:
+        pa, pb = model.node_coords_m[a - 1], model.node_coords_m[b - 1]
+        assert np.linalg.norm(pa - pb) == pytest.approx(2 * p.bearing_radius_m * math.sin(math.pi / 8), rel=1e-12)
+        assert pa[2] == pytest.approx(p.column_height_m - p.hanger_length_m) and pa[2] == pytest.approx(pb[2])
 
 
 def test_k_and_m_positive_definite(model):
@@ -188,9 +191,9 @@ def test_sensor_map_uses_table3_nodes_only(model):
 def test_calibrated_model_hits_table4_and_sag(model):
     c = modes.classify_modes(model)
     # the files hold the fit's optimum to full precision, so the targets hold far tighter than calibrate's 0.5 %
-    assert c["axial_hz"] == pytest.approx(96.7, rel=1e-6)
-    assert c["moment_hz"] == pytest.approx(192.0, rel=1e-6)
-    assert modes.static_sag(model, WEIGHT_N) == pytest.approx(0.13e-3, rel=1e-6)
+    assert c["axial_hz"] == pytest.approx(TARGETS.axial_mode_hz, rel=1e-6)
+    assert c["moment_hz"] == pytest.approx(TARGETS.moment_mode_hz, rel=1e-6)
+    assert modes.static_sag(model, WEIGHT_N) == pytest.approx(TARGETS.sag_m, rel=1e-6)
     assert len(c["all"]) == 144
 
 
@@ -215,13 +218,13 @@ def test_sag_is_the_compliance_times_the_load(model):
 @pytest.mark.parametrize("path", MODEL_FILES, ids=lambda p: p.stem)
 def test_the_files_calibration_targets_are_the_papers(path):
     m = load_model(path)
-    assert m.housing_targets == TARGETS and m.rotor.weight_n == pytest.approx(WEIGHT_N, rel=1e-15)
+    assert m.housing_targets == TARGETS and m.rotor.mass_kg == 5443.0      # the load: Table 1's mass
 
 
 def test_the_files_fitted_knobs_are_what_calibrate_finds_from_factors_1(calibrated):
-    """The knobs the model files mark "fitted: calibrate, started from factors 1" are that fit's result."""
-    start = replace(uncalibrated(calibrated), added_mass_kg=50.0)
-    fit = modes.calibrate(start, TARGETS, WEIGHT_N)
+    """The model files' fitted knobs are calibrate's result started from factors 1 (the near-1 fit is not unique:
+    from factors 10 it ends elsewhere, as its file says; the default's ends at the same knobs)."""
+    fit = modes.calibrate(uncalibrated(calibrated), TARGETS, WEIGHT_N)
     for knob in ("i_beam_stiffness_factor", "solid_stiffness_factor", "added_mass_kg"):
         assert getattr(fit, knob) == pytest.approx(getattr(calibrated, knob), rel=1e-6), knob
 
@@ -231,7 +234,8 @@ def test_uncalibrated_model_misses_the_targets(calibrated):
     -46 %, -59 %, +284 %), so the knobs carry the fit and the tests above mean something."""
     m = hsg.build_housing(uncalibrated(calibrated))
     c = modes.classify_modes(m)
-    miss = np.array([c["axial_hz"] / 96.7, c["moment_hz"] / 192.0, modes.static_sag(m, WEIGHT_N) / 0.13e-3]) - 1
+    miss = np.array([c["axial_hz"] / TARGETS.axial_mode_hz, c["moment_hz"] / TARGETS.moment_mode_hz,
+                     modes.static_sag(m, WEIGHT_N) / TARGETS.sag_m]) - 1
     assert np.max(np.abs(miss)) > 0.05
 
 
@@ -312,3 +316,46 @@ def test_params_reject_non_physical_values(field, value):
 def test_rayleigh_coefficients_reject_equal_frequencies():
     with pytest.raises(ValueError, match="f1_hz"):
         hsg.rayleigh_coefficients(0.02, 60.0, 0.01, 60.0)
+
+
+def test_the_near1_file_differs_from_the_default_only_in_its_housing():
+    """models/shfes-100kwh-near1.toml is the default model with other housing sections: every other table equal,
+    so an assumption changed in the default cannot silently stay behind in near-1."""
+    from shfes_opt.params import read_toml
+    default, near1 = (read_toml(p)[0] for p in MODEL_FILES)
+    assert set(default) == set(near1)
+    for table in set(default) - {"model", "housing"}:
+        assert near1[table] == default[table], table
+
+
+#: AISC Steel Construction Manual Table 1-1 figures of the rolled sections the model files name [in^2, in^4]
+AISC = {"W310x39": {"area_m2": 7.65, "iy_m4": 17.3, "iz_m4": 204.0, "torsion_j_m4": 0.300},
+        "W14x193": {"area_m2": 56.8, "iy_m4": 931.0, "iz_m4": 2400.0, "torsion_j_m4": 34.8},
+        "W16x31": {"area_m2": 9.13, "iy_m4": 12.4, "iz_m4": 375.0, "torsion_j_m4": 0.461}}
+#: The plate strips the files' sources describe: (thickness, width) [m]; None: the wall's arc 2 pi r / 8
+STRIPS = {"shfes-100kwh": {"flange": (0.015, 0.25), "wall": (0.015, 0.25), "band": (0.015, 0.25)},
+          "shfes-100kwh-near1": {"flange": (0.018, 0.25), "wall": (0.018, None), "band": (0.018, 0.25)}}
+INCH = 0.0254
+
+
+@pytest.mark.parametrize("path", MODEL_FILES, ids=lambda p: p.stem)
+def test_member_sections_are_their_stated_sources(path):
+    """Every member group's numbers are what their sources say: the rolled sections their AISC figures (area
+    in^2, inertias in^4), the plate strips frame.rectangular_section of their thickness and width (the near-1
+    hangers' width the wall's arc per hanger, from bearing_radius_m)."""
+    import re
+    from shfes_opt.components.frame import rectangular_section
+    from shfes_opt.params import read_toml
+    h = read_toml(path)[0]["housing"]
+    for group in ("column", "beam"):
+        name = re.search(r"W\d+x\d+", h[group]["area_m2"]["source"]).group(0)
+        for key, inches in AISC[name].items():
+            assert h[group][key]["value"] == pytest.approx(inches * INCH ** (2 if key == "area_m2" else 4),
+                                                           rel=2e-3), (group, key)
+    for group, (t, w) in STRIPS[path.stem].items():
+        width = 2 * math.pi * h["bearing_radius_m"]["value"] / 8 if w is None else w
+        ref = rectangular_section(t, width)
+        assert f"{t * 1e3:.0f} mm" in h[group]["area_m2"]["source"], group
+        for key in ("area_m2", "iy_m4", "iz_m4", "torsion_j_m4"):
+            if key in h[group]:
+                assert h[group][key]["value"] == pytest.approx(getattr(ref, key), rel=1e-9), (group, key)

@@ -11,8 +11,8 @@ wall that carries the bearing, I-beams elsewhere) and three numbers (axial mode 
 mode 192 Hz, Table 4; 0.13 mm sag under the flywheel's weight, Sec. 5.1), but no geometry. The layout
 and the sections below are assumptions, data of the model file (``[housing]`` and its member-group
 sub-tables); two stiffness factors and a non-structural mass are fitted to those three numbers by
-:func:`shfes_opt.components.housing_modes.calibrate`. The default model's single I-beam section and wall strip
-need factors 4.89 and 11.4; ``models/shfes-100kwh-near1.toml``'s sections bring them to 1.18 and 1.17 (README).
+:func:`shfes_opt.components.housing_modes.calibrate` (the fitted values, and how far from 1 they are for each
+model file's sections, are in the model files and the README's "Housing sections and their calibration").
 The modes, their classification, the reduction and the calibration are in
 :mod:`shfes_opt.components.housing_modes`.
 
