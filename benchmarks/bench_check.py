@@ -34,17 +34,18 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from timing import timed  # noqa: E402
 
-from shfes_opt.evaluation.metrics import SENS_BAND_HZ, harmonic_amplitudes, modal_form_of  # noqa: E402
-from shfes_opt.analysis.freq import FrequencyEvaluator, sensitivity_peaks  # noqa: E402
-from shfes_opt.analysis.modal import block_eigvals  # noqa: E402
-from shfes_opt.evaluation.check import Floors, check, speed_grid  # noqa: E402
-from shfes_opt.closedloop import build_closed_loop  # noqa: E402
+from shfes_opt.analysis.metrics import SENS_BAND_HZ, harmonic_amplitudes, modal_form_of  # noqa: E402
+from shfes_opt.numerics.freq import FrequencyEvaluator, sensitivity_peaks  # noqa: E402
+from shfes_opt.numerics.modal import block_eigvals  # noqa: E402
+from shfes_opt.analysis.check import Floors, check, speed_grid  # noqa: E402
+from shfes_opt.system.closedloop import build_closed_loop  # noqa: E402
 from shfes_opt.control.controller import load_controller  # noqa: E402
-from shfes_opt.exact_eddy import verify  # noqa: E402
-from shfes_opt.model import RPM, load_model  # noqa: E402
-from shfes_opt.parallel import single_blas_thread  # noqa: E402
-from shfes_opt.plant import build_plant  # noqa: E402
-from shfes_opt.symmetry import closed_loop_basis  # noqa: E402
+from shfes_opt.system.exact_eddy import verify  # noqa: E402
+from shfes_opt.inputs.model import load_model  # noqa: E402
+from shfes_opt.units import RPM  # noqa: E402
+from shfes_opt.numerics.parallel import single_blas_thread  # noqa: E402
+from shfes_opt.system.plant import build_plant  # noqa: E402
+from shfes_opt.system.symmetry import closed_loop_basis  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -23,11 +23,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from timing import timed  # noqa: E402
 
-from shfes_opt.evaluation.metrics import sweep  # noqa: E402
-from shfes_opt.closedloop import build_closed_loop  # noqa: E402
+from shfes_opt.analysis.metrics import sweep  # noqa: E402
+from shfes_opt.system.closedloop import build_closed_loop  # noqa: E402
 from shfes_opt.control.controller import load_controller  # noqa: E402
-from shfes_opt.model import RPM, load_model  # noqa: E402
-from shfes_opt.plant import build_plant  # noqa: E402
+from shfes_opt.inputs.model import load_model  # noqa: E402
+from shfes_opt.units import RPM  # noqa: E402
+from shfes_opt.system.plant import build_plant  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -1,6 +1,6 @@
 """Benchmark: frequency response of a 300-state, 5x5 stiff system on 2000 frequencies.
 
-Times ``shfes_opt.analysis.freq.freqresp`` (eig route, and the Schur fallback forced) against
+Times ``shfes_opt.numerics.freq.freqresp`` (eig route, and the Schur fallback forced) against
 python-control's state-space evaluation and a dense ``numpy.linalg.solve`` per frequency, on the same
 system in the same process, and reports the largest discrepancy against the dense solve.
 
@@ -32,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from timing import timed  # noqa: E402
 
-from shfes_opt.analysis.freq import FrequencyEvaluator, freqresp  # noqa: E402
+from shfes_opt.numerics.freq import FrequencyEvaluator, freqresp  # noqa: E402
 
 
 def build_system(n: int, n_io: int, seed: int):

@@ -27,9 +27,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from timing import timed  # noqa: E402
 
 from shfes_opt.control.controller import load_controller  # noqa: E402
-from shfes_opt.model import load_model  # noqa: E402
-from shfes_opt.parallel import single_blas_thread  # noqa: E402
-from shfes_opt.plant import build_plant  # noqa: E402
+from shfes_opt.inputs.model import load_model  # noqa: E402
+from shfes_opt.numerics.parallel import single_blas_thread  # noqa: E402
+from shfes_opt.system.plant import build_plant  # noqa: E402
 from shfes_opt.sim.loop import LoopSettings, SampledLoop  # noqa: E402
 from shfes_opt.sim.reference import reference_run  # noqa: E402
 from shfes_opt.sim.result import prepare, settled_sensors  # noqa: E402

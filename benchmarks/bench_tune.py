@@ -23,13 +23,13 @@ from scipy.optimize import minimize
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from shfes_opt.evaluation.metrics import speed_metrics  # noqa: E402
-from shfes_opt.closedloop import build_closed_loop  # noqa: E402
+from shfes_opt.analysis.metrics import speed_metrics  # noqa: E402
+from shfes_opt.system.closedloop import build_closed_loop  # noqa: E402
 from shfes_opt.control.blocks import CrossGains  # noqa: E402
 from shfes_opt.control.controller import load_controller  # noqa: E402
-from shfes_opt.model import load_model  # noqa: E402
-from shfes_opt.parallel import single_blas_thread  # noqa: E402
-from shfes_opt.plant import build_plant  # noqa: E402
+from shfes_opt.inputs.model import load_model  # noqa: E402
+from shfes_opt.numerics.parallel import single_blas_thread  # noqa: E402
+from shfes_opt.system.plant import build_plant  # noqa: E402
 from shfes_opt.tuning.nlp import TuningProblem, sens_mask, solve  # noqa: E402
 from shfes_opt.tuning.spec import load_spec  # noqa: E402
 

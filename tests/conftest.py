@@ -6,17 +6,18 @@ from pathlib import Path
 
 import pytest
 
-from shfes_opt.closedloop import build_closed_loop
+from shfes_opt.system.closedloop import build_closed_loop
 from shfes_opt.control.controller import load_controller
-from shfes_opt.model import DEFAULT_MODEL, load_model
-from shfes_opt.plant import build_plant
+from shfes_opt.inputs.data import DEFAULT_MODEL
+from shfes_opt.inputs.model import load_model
+from shfes_opt.system.plant import build_plant
 
 
 @pytest.fixture(scope="session", autouse=True)
 def _one_blas_thread():
-    """BLAS pinned to one thread for the whole run, as the commands pin it (shfes_opt.parallel): on the shared
+    """BLAS pinned to one thread for the whole run, as the commands pin it (shfes_opt.numerics.parallel): on the shared
     2-core machine threaded BLAS made a tuner test take 293 s instead of 26 s."""
-    from shfes_opt.parallel import single_blas_thread
+    from shfes_opt.numerics.parallel import single_blas_thread
     with single_blas_thread():
         yield
 

@@ -17,8 +17,8 @@ import scipy.linalg as sla
 from numpy.testing import assert_allclose
 from scipy import optimize, signal
 
-from shfes_opt.analysis import iso14839
-from shfes_opt.analysis.freq import (
+from shfes_opt.numerics import iso14839
+from shfes_opt.numerics.freq import (
     FrequencyEvaluator,
     freqresp,
     harmonic_response,

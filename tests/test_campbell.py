@@ -23,7 +23,7 @@ from matplotlib.figure import Figure
 from numpy.testing import assert_allclose
 from scipy.optimize import linear_sum_assignment
 
-from shfes_opt.analysis.campbell import (
+from shfes_opt.numerics.campbell import (
     BACKWARD,
     FORWARD,
     NONE,

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shfes_opt.evaluation.check import Floors, check, speed_grid
+from shfes_opt.analysis.check import Floors, check, speed_grid
 from shfes_opt.cli.check import main as check_main
-from shfes_opt.model import RPM
+from shfes_opt.units import RPM
 
 TUNING = Path(__file__).resolve().parent.parent / "tuning"
 

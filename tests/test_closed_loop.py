@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 from scipy.signal import lsim
 
-from shfes_opt.evaluation.metrics import analyze, harmonic_amplitudes
+from shfes_opt.analysis.metrics import analyze, harmonic_amplitudes
 from shfes_opt.cli.analyze import main as analyze_main
-from shfes_opt.closedloop import build_closed_loop
+from shfes_opt.system.closedloop import build_closed_loop
 from shfes_opt.control.blocks import CrossGains
-from shfes_opt.model import RPM
+from shfes_opt.units import RPM
 
 W5000 = 5000 * RPM
 TUNING = Path(__file__).resolve().parent.parent / "tuning"
@@ -199,10 +199,10 @@ def test_sweep_matches_an_independent_closed_loop_and_writes_a_reproducible_fold
     quantities the sweep reports, the rightmost real part and the least damping ratio below 1 kHz, are compared."""
     from scipy.optimize import linear_sum_assignment
 
-    from shfes_opt.analysis.poles import damping_ratios
-    from shfes_opt.evaluation.metrics import sweep
+    from shfes_opt.numerics.poles import damping_ratios
+    from shfes_opt.analysis.metrics import sweep
     from shfes_opt.control.controller import load_controller
-    from shfes_opt.evaluation.sweep import run_sweep
+    from shfes_opt.analysis.sweep import run_sweep
     # Both sides are exact linearisations of the same loop in different state coordinates, so they differ only
     # by eigenvalue rounding: measured at most 2.1e-10 relative to |lambda| here (0, 2500, 5000 rpm; worst at
     # the 40-90 rad/s modes), where the reference's companion-form blocks make ||A|| ~ 7e14 against ~ 2e11 for
@@ -262,8 +262,9 @@ def test_near1_housing_verdicts_hold_on_the_full_housing(mimo, housing):
     mode near 265 Hz (+2.34 1/s), and the start with two structural notches (tuning/full-speed-near1-start.toml)
     holds it at 5000 rpm; both with the reduced and with the full 144-DOF housing."""
     from shfes_opt.control.controller import load_controller
-    from shfes_opt.model import DEFAULT_MODEL, load_model
-    from shfes_opt.plant import build_plant
+    from shfes_opt.inputs.data import DEFAULT_MODEL
+    from shfes_opt.inputs.model import load_model
+    from shfes_opt.system.plant import build_plant
     plant = build_plant(load_model(DEFAULT_MODEL.parent / "shfes-100kwh-near1.toml").with_options(housing=housing))
     lam = np.linalg.eigvals(build_closed_loop(plant, mimo).linearize(0.0).A)
     top = lam[np.argmax(lam.real)]

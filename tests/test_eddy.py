@@ -358,7 +358,7 @@ def test_with_eddy_order_refuses_bad_order(model, order):
 
 
 def test_forced_order_sets_plant_eddy_states(model):
-    from shfes_opt.plant import build_plant
+    from shfes_opt.system.plant import build_plant
     for order in (6, 12):
         plant = build_plant(model.with_eddy_order(order).with_options(housing="rigid"))
         assert plant.layout.sizes()["eddy"] == 5 * order
@@ -409,13 +409,14 @@ BAD_FIT = [
 def test_bad_eddy_fit_entry_is_refused_in_one_line(tmp_path, label, edit, key, reason):
     import re
 
-    from shfes_opt.model import DEFAULT_MODEL, load_model
-    from shfes_opt.params import ModelError
+    from shfes_opt.inputs.data import DEFAULT_MODEL
+    from shfes_opt.inputs.model import load_model
+    from shfes_opt.inputs.params import InputError
     text, n = re.subn(edit[0], edit[1], DEFAULT_MODEL.read_text(), count=1, flags=re.M)
     assert n == 1, edit[0]
     path = tmp_path / "bad.toml"
     path.write_text(text)
-    with pytest.raises(ModelError) as info:
+    with pytest.raises(InputError) as info:
         load_model(path)
     msg = str(info.value)
     assert "\n" not in msg
@@ -426,7 +427,7 @@ def test_cli_unmeetable_bound_exits_2_with_one_line(tmp_path, capsys):
     import re
 
     from shfes_opt.cli.analyze import main
-    from shfes_opt.model import DEFAULT_MODEL
+    from shfes_opt.inputs.data import DEFAULT_MODEL
     text, n = re.subn(r"^(max_magnitude_error = \{ value = )1e-3", r"\g<1>1e-9", DEFAULT_MODEL.read_text(),
                       count=1, flags=re.M)
     assert n == 1

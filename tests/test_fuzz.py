@@ -32,9 +32,9 @@ from shfes_opt.cli.analyze import main as analyze_main
 from shfes_opt.cli.check import main as check_main
 from shfes_opt.cli.schedule import main as schedule_main
 from shfes_opt.cli.tune import main as tune_main
-from shfes_opt.files import require_finite
-from shfes_opt.model import DEFAULT_MODEL
-from shfes_opt.parallel import single_blas_thread
+from shfes_opt.output.files import require_finite
+from shfes_opt.inputs.data import DEFAULT_MODEL
+from shfes_opt.numerics.parallel import single_blas_thread
 
 ROOT = DEFAULT_MODEL.parent.parent
 MODEL_TEXT = DEFAULT_MODEL.read_text()
@@ -143,7 +143,7 @@ def _model_body(path: Path, loaded: list):
         from shfes_opt.components.eddy import calibrate_fractional
         from shfes_opt.components.housing import build_housing
         from shfes_opt.components.housing_modes import natural_frequencies, reduce
-        from shfes_opt.model import load_model
+        from shfes_opt.inputs.model import load_model
         model = load_model(path)
         loaded.append([p.value for p in model.provenance])
         with stage("housing FEM and its reduction"):
@@ -377,7 +377,7 @@ def test_findings_of_issue_9_command_lines(cmd, argv):
                                       ("simulate", ["liftup", "--duration", "0.01", "--quiet"])])
 def test_a_second_writer_is_refused_before_computing(tmp_path, cmd, argv):
     from shfes_opt.cli.simulate import main as simulate_main
-    from shfes_opt.files import locked_out_folder
+    from shfes_opt.output.files import locked_out_folder
     out = tmp_path / "result"
     with locked_out_folder(out):
         main = {**MAINS, "simulate": simulate_main}[cmd]
@@ -400,7 +400,7 @@ def test_nonfinite_output_is_an_evaluation_error():
 _WRITER = """
 import sys, time
 from pathlib import Path
-from shfes_opt.files import building_folder, locked_out_folder
+from shfes_opt.output.files import building_folder, locked_out_folder
 target, n = Path(sys.argv[1]), int(sys.argv[2])
 with locked_out_folder(target), building_folder(target) as tmp:
     for i in range(n):
@@ -482,7 +482,7 @@ def test_a_model_that_cannot_be_evaluated_exits_3(tmp_path):
 def test_a_result_folder_with_nan_is_not_written(tmp_path):
     """The folder writer of shfes-tune and shfes-schedule refuses NaN or infinity in JSON, CSV and TOML files
     (the previous folder stays), and passes the committed results."""
-    from shfes_opt.files import NonFiniteOutput, require_finite_file, write_folder
+    from shfes_opt.output.files import NonFiniteOutput, require_finite_file, write_folder
     for p in sorted(ROOT.glob("results/*/*")):
         if p.suffix in (".json", ".csv", ".toml"):
             require_finite_file(p.name, p.read_bytes())
@@ -505,7 +505,7 @@ def test_a_failed_swap_keeps_the_previous_folder(tmp_path, monkeypatch):
     fails, the previous result goes back in place and no temporary folder is left."""
     import os
 
-    import shfes_opt.files as files
+    import shfes_opt.output.files as files
     target = tmp_path / "res"
     files.write_folder(target, {"a.json": b'{"v": 1}'})
     monkeypatch.setattr(files, "_exchange", lambda a, b: False)

@@ -11,7 +11,8 @@ import scipy.linalg as sla
 
 from shfes_opt.components import housing as hsg
 from shfes_opt.components import housing_modes as modes
-from shfes_opt.model import DEFAULT_MODEL, load_model
+from shfes_opt.inputs.data import DEFAULT_MODEL
+from shfes_opt.inputs.model import load_model
 
 MODELS = DEFAULT_MODEL.parent
 #: The default model (one I-beam section and one wall strip, large stiffness factors) and the near-1 variant
@@ -321,7 +322,7 @@ def test_rayleigh_coefficients_reject_equal_frequencies():
 def test_the_near1_file_differs_from_the_default_only_in_its_housing():
     """models/shfes-100kwh-near1.toml is the default model with other housing sections: every other table equal,
     so an assumption changed in the default cannot silently stay behind in near-1."""
-    from shfes_opt.params import read_toml
+    from shfes_opt.inputs.params import read_toml
     default, near1 = (read_toml(p)[0] for p in MODEL_FILES)
     assert set(default) == set(near1)
     for table in set(default) - {"model", "housing"}:
@@ -345,7 +346,7 @@ def test_member_sections_are_their_stated_sources(path):
     hangers' width the wall's arc per hanger, from bearing_radius_m)."""
     import re
     from shfes_opt.components.frame import rectangular_section
-    from shfes_opt.params import read_toml
+    from shfes_opt.inputs.params import read_toml
     h = read_toml(path)[0]["housing"]
     for group in ("column", "beam"):
         name = re.search(r"W\d+x\d+", h[group]["area_m2"]["source"]).group(0)

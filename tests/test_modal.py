@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from scipy.optimize import linear_sum_assignment
 
-from shfes_opt.evaluation.metrics import modal_form_of
-from shfes_opt.analysis.modal import block_eigvals, diagonal_peaks
-from shfes_opt.model import RPM
-from shfes_opt.symmetry import closed_loop_basis, describe_mode, rotation_operator
+from shfes_opt.analysis.metrics import modal_form_of
+from shfes_opt.numerics.modal import block_eigvals, diagonal_peaks
+from shfes_opt.units import RPM
+from shfes_opt.system.symmetry import closed_loop_basis, describe_mode, rotation_operator
 
 SPEEDS_RPM = (0.0, 1234.0, 5000.0)
 
@@ -109,7 +109,7 @@ def test_commutation_check_with_a_general_and_a_permutation_operator():
     """The signed-permutation fast path and the general (sparse-matrix) path give the same verdicts: the
     quarter turn of two lateral pairs, and the same turn in a basis that mixes the pairs (no longer a signed
     permutation)."""
-    from shfes_opt.symmetry import QuarterTurn
+    from shfes_opt.system.symmetry import QuarterTurn
     j = np.array([[0.0, -1.0], [1.0, 0.0]])
     s0 = np.kron(np.eye(2), j)
     a0 = np.zeros((4, 4))

@@ -11,8 +11,9 @@ from pathlib import Path
 import pytest
 
 from shfes_opt.cli.analyze import main
-from shfes_opt.model import DEFAULT_MODEL, load_model
-from shfes_opt.params import SOURCE_KINDS, ModelError
+from shfes_opt.inputs.data import DEFAULT_MODEL
+from shfes_opt.inputs.model import load_model
+from shfes_opt.inputs.params import SOURCE_KINDS, InputError
 
 TEXT = DEFAULT_MODEL.read_text()
 
@@ -63,7 +64,7 @@ BAD = [
 def test_bad_model_is_refused_naming_file_key_value(tmp_path, label, edit, key, reason):
     path = tmp_path / "bad.toml"
     path.write_text(_edit(*edit))
-    with pytest.raises(ModelError) as info:
+    with pytest.raises(InputError) as info:
         load_model(path)
     msg = str(info.value)
     assert "\n" not in msg
@@ -73,9 +74,9 @@ def test_bad_model_is_refused_naming_file_key_value(tmp_path, label, edit, key, 
 def test_invalid_toml_and_missing_file(tmp_path):
     bad = tmp_path / "broken.toml"
     bad.write_text("[rotor\nmass_kg = 1")
-    with pytest.raises(ModelError, match="not valid TOML"):
+    with pytest.raises(InputError, match="not valid TOML"):
         load_model(bad)
-    with pytest.raises(ModelError, match="cannot be read"):
+    with pytest.raises(InputError, match="cannot be read"):
         load_model(tmp_path / "absent.toml")
 
 
@@ -102,7 +103,7 @@ def test_readme_lists_every_assumption(model):
     """Every assumed number of the default model, of the controller files, of the tuning specifications and of
     the simulation scenarios under tuning/ is in the README's tables."""
     from shfes_opt.control.controller import load_controller
-    from shfes_opt.params import read_toml
+    from shfes_opt.inputs.params import read_toml
     from shfes_opt.sim.scenario import load_scenario
     from shfes_opt.tuning.spec import load_spec
     root = DEFAULT_MODEL.parent.parent

@@ -3,7 +3,7 @@
 import numpy as np
 from numpy.testing import assert_allclose
 
-from shfes_opt.analysis.poles import damping_ratios, eigenvalues
+from shfes_opt.numerics.poles import damping_ratios, eigenvalues
 
 
 def test_damping_ratio_of_a_second_order_pair_is_its_zeta():

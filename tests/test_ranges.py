@@ -1,4 +1,4 @@
-"""Physical ranges (shfes_opt/ranges.py): every number of every committed parameter file has one, lies in it, and
+"""Physical ranges (shfes_opt/inputs/ranges.py): every number of every committed parameter file has one, lies in it, and
 a value outside it (or a violated cross-field relation) is refused in one line naming file, key, value and range.
 
 The walk over the files below reads the TOML itself (not through the loaders), so a key the loaders gain without
@@ -13,9 +13,10 @@ import pytest
 
 from shfes_opt.cli.analyze import main as analyze_main
 from shfes_opt.control.controller import load_controller
-from shfes_opt.model import DEFAULT_MODEL, load_model
-from shfes_opt.params import ModelError, read_toml
-from shfes_opt.ranges import CONTROLLER_RANGES, MODEL_RANGES, SCENARIO_RANGES, SPEC_RANGES
+from shfes_opt.inputs.data import DEFAULT_MODEL
+from shfes_opt.inputs.model import load_model
+from shfes_opt.inputs.params import InputError, read_toml
+from shfes_opt.inputs.ranges import CONTROLLER_RANGES, MODEL_RANGES, SCENARIO_RANGES, SPEC_RANGES
 from shfes_opt.tuning.result import provenance_key
 from shfes_opt.tuning.spec import load_spec
 
@@ -81,7 +82,7 @@ def test_every_key_of_committed_files_has_a_range_and_lies_in_it(path):
             missing.append(key)
         elif value is not None and not r.lo <= value <= r.hi:
             outside.append((key, value, r.describe()))
-    assert not missing, f"keys without a range in shfes_opt/ranges.py: {missing}"
+    assert not missing, f"keys without a range in shfes_opt/inputs/ranges.py: {missing}"
     assert not outside, outside
 
 
@@ -147,7 +148,7 @@ MODEL_BAD = [
 def test_model_out_of_range_refused_in_one_line(tmp_path, label, pattern, repl, key, expect):
     path = tmp_path / "bad.toml"
     path.write_text(_sub(TEXT, pattern, repl))
-    with pytest.raises(ModelError) as info:
+    with pytest.raises(InputError) as info:
         load_model(path)
     msg = str(info.value)
     assert "\n" not in msg and msg.startswith(str(path)), msg
@@ -174,7 +175,7 @@ CONTROLLER_BAD = [
 def test_controller_out_of_range_refused_in_one_line(tmp_path, capsys, label, pattern, repl, key, expect):
     path = tmp_path / "bad.toml"
     path.write_text(_sub(MIMO, pattern, repl))
-    with pytest.raises(ModelError) as info:
+    with pytest.raises(InputError) as info:
         load_controller(path)
     msg = str(info.value)
     assert "\n" not in msg and msg.startswith(str(path)) and f"{key} = " in msg and expect in msg, msg
@@ -189,7 +190,7 @@ def test_spec_variable_bounds_within_the_controller_range(tmp_path):
     path = tmp_path / "spec.toml"
     path.write_text(spec.replace('start = "full-speed-start.toml"',
                                  f'start = "{ROOT / "tuning" / "full-speed-start.toml"}"'))
-    with pytest.raises(ModelError, match=r"tilt\.p .*outside the controller's physical range \[10, 5e\+06\]"):
+    with pytest.raises(InputError, match=r"tilt\.p .*outside the controller's physical range \[10, 5e\+06\]"):
         load_spec(path)
 
 
@@ -197,13 +198,13 @@ def test_inputs_that_are_not_files(tmp_path):
     import os
     fifo = tmp_path / "fifo.toml"
     os.mkfifo(fifo)
-    with pytest.raises(ModelError, match="not a regular file"):
+    with pytest.raises(InputError, match="not a regular file"):
         load_model(fifo)                        # would block on open
-    with pytest.raises(ModelError, match="not a regular file"):
+    with pytest.raises(InputError, match="not a regular file"):
         load_model("/dev/zero")                 # would eat memory
     big = tmp_path / "big.toml"
     big.write_text(TEXT + "#" * (1 << 20))
-    with pytest.raises(ModelError, match="bytes"):
+    with pytest.raises(InputError, match="bytes"):
         load_model(big)
 
 
@@ -217,7 +218,7 @@ def test_inputs_that_are_not_files(tmp_path):
 def test_hostile_toml_one_line(tmp_path, label, text, expect):
     path = tmp_path / "bad.toml"
     path.write_text(text)
-    with pytest.raises(ModelError) as info:
+    with pytest.raises(InputError) as info:
         load_model(path)
     msg = str(info.value)
     assert "\n" not in msg and expect in msg, msg

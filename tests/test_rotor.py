@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from shfes_opt.components.rotor import imbalance_force, imbalance_phasor
-from shfes_opt.model import RPM
+from shfes_opt.units import RPM
 
 
 def _nearest(poles: np.ndarray, target: complex) -> complex:

@@ -181,9 +181,9 @@ def test_committed_schedule_verdict_survives_refining_the_model(model, capsys):
     """The interpolated schedule every 10 rpm over 2500-5000 rpm with eddy fit orders 6 and 12 (fitted and exact
     eddy response), and with the full 144-DOF housing midway between design points, where interpolation is
     least like any tuned point."""
-    from shfes_opt.evaluation.metrics import speed_metrics
-    from shfes_opt.closedloop import build_closed_loop
-    from shfes_opt.plant import build_plant
+    from shfes_opt.analysis.metrics import speed_metrics
+    from shfes_opt.system.closedloop import build_closed_loop
+    from shfes_opt.system.plant import build_plant
     from shfes_opt.tuning.spec import load_spec
     peak_limit = load_spec(ROOT / "tuning" / "schedule.toml").peak_limit     # the spec's zone-A bound
     path = SCHEDULE / "schedule.json"

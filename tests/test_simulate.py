@@ -14,15 +14,15 @@ from scipy.integrate import solve_ivp
 
 import casadi as ca
 
-from shfes_opt.closedloop import build_closed_loop
+from shfes_opt.system.closedloop import build_closed_loop
 from shfes_opt.cli.simulate import main as simulate_main
 from shfes_opt.components.bearing import AXIS_GROUPS
 from shfes_opt.control.controller import load_controller
-from shfes_opt.params import ModelError
+from shfes_opt.inputs.params import InputError
 from shfes_opt.sim.coil import coil_correction, coil_exact
 from shfes_opt.sim.discrete import bilinear, build_discrete
 from shfes_opt.sim.loop import LoopSettings, SampledLoop
-from shfes_opt.sim.modal import modal_step
+from shfes_opt.sim.modal_step import modal_step
 from shfes_opt.sim.reference import reference_run
 from shfes_opt.sim.result import prepare, settled_sensors, simulate
 from shfes_opt.sim.run import RunInputs, rest_state, run
@@ -287,7 +287,7 @@ def test_bad_scenario_value_refused_with_its_key(tmp_path, capsys, line, key):
     assert line in text
     bad = tmp_path / "bad.toml"
     bad.write_text(text.replace(line, line.split("=")[0] + "= { value = -1.0,"))
-    with pytest.raises(ModelError, match=key.replace(".", r"\.")):
+    with pytest.raises(InputError, match=key.replace(".", r"\.")):
         load_scenario(bad)
     assert simulate_main([str(bad), "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err.strip()
@@ -302,7 +302,7 @@ def test_bad_scenario_kind_and_path(tmp_path):
                            "run.controller")):
         bad = tmp_path / "bad.toml"
         bad.write_text(text.replace(old, new))
-        with pytest.raises(ModelError, match=key.replace(".", r"\.")):
+        with pytest.raises(InputError, match=key.replace(".", r"\.")):
             load_scenario(bad)
 
 
@@ -392,9 +392,20 @@ def test_committed_liftup_regenerates_from_its_committed_inputs(tmp_path):
         return {path: x}
     old_s, new_s = (numbers(json.loads((d / "summary.json").read_text())) for d in (ref, new))
     assert old_s.keys() == new_s.keys()
+
+    def kind(key: str) -> str:
+        """A per-channel quantity's name with the channel taken out (``.channels.*.voltage_peak_v``)."""
+        parts = key.split(".")
+        return ".".join("*" if i > 0 and parts[i - 1] == "channels" else p for i, p in enumerate(parts))
+    # a channel the run does not excite (the lift-up's tilt and radial coils) holds rounding noise, 1e-10 of the
+    # axial channel's volts: each number is compared to 1e-6 of the largest of its kind over the channels
+    scale: dict[str, float] = {}
     for k, v in old_s.items():
         if isinstance(v, float):
-            assert new_s[k] == pytest.approx(v, rel=1e-6, abs=1e-12), k
+            scale[kind(k)] = max(scale.get(kind(k), 0.0), abs(v))
+    for k, v in old_s.items():
+        if isinstance(v, float):
+            assert new_s[k] == pytest.approx(v, rel=1e-6, abs=1e-6 * scale[kind(k)] + 1e-300), k
         else:
             assert new_s[k] == v, k
 

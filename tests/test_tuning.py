@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shfes_opt.analysis.freq import sensitivity_peaks
+from shfes_opt.numerics.freq import sensitivity_peaks
 from shfes_opt.cli.tune import main as tune_main
-from shfes_opt.closedloop import build_closed_loop
+from shfes_opt.system.closedloop import build_closed_loop
 from shfes_opt.control.controller import load_controller
-from shfes_opt.model import RPM
+from shfes_opt.units import RPM
 from shfes_opt.tuning import result as R
 from shfes_opt.tuning.goals import MaxSensitivity
 from shfes_opt.tuning.nlp import TuningProblem, scenario_eval, solve
@@ -201,7 +201,7 @@ def test_cli_writes_a_controller_that_loads_back_to_the_same_poles(tmp_path, mod
     assert ctrl.claims["zone"] == "A" and ctrl.claims["from_rpm"] == 5000
     spec = load_spec(spec_path)
     theta = np.array([rep["variables"].get(n, v) for n, v in zip(spec.start.parameter_names(), spec.start.pack())])
-    from shfes_opt.plant import build_plant
+    from shfes_opt.system.plant import build_plant
     plant = build_plant(model)
     a = np.sort_complex(build_closed_loop(plant, ctrl).linearize(5000 * RPM).poles())
     b = np.sort_complex(build_closed_loop(plant, spec.start).linearize(5000 * RPM, theta).poles())
@@ -278,17 +278,17 @@ def test_committed_tune_result_was_made_from_the_committed_files(folder):
 def test_tuned_verdict_survives_refining_the_model(folder, capsys):
     """Each committed tuned controller over its claimed band, on its claimed model, with fit orders 6 and 12
     (fitted and exact eddy), and at its design speeds with the full 144-DOF housing."""
-    from shfes_opt.evaluation.metrics import speed_metrics
+    from shfes_opt.analysis.metrics import speed_metrics
     from shfes_opt.cli.check import main as check_main
-    from shfes_opt.files import project_file
-    from shfes_opt.model import load_model
-    from shfes_opt.plant import build_plant
+    from shfes_opt.inputs.data import named_file
+    from shfes_opt.inputs.model import load_model
+    from shfes_opt.system.plant import build_plant
     path = TUNING.parent / "results" / folder / "controller.toml"
     for order in ("6", "12"):
         assert check_main([str(path), "--claimed", "--eddy-order", order]) == 0
     assert "on " + load_controller(path).claims["model"] in capsys.readouterr().out
     ctrl = load_controller(path)
-    model = load_model(project_file(ctrl.claims["model"]))
+    model = load_model(named_file(ctrl.claims["model"]))
     cl = build_closed_loop(build_plant(model.with_options(housing="full")), ctrl)
     for rpm in (4750.0, 5000.0, 5250.0):
         m = speed_metrics(cl, rpm, exact=True)
@@ -300,9 +300,9 @@ def test_decentralised_twin_is_unstable_whatever_the_refinement(model, plant):
     """The tuned controller with its cross terms at zero, 5000 rpm: unstable with the exact eddy response
     for fit orders 6 and 12 and the full housing (the paper's decentralised failure, notches in place)."""
     import dataclasses
-    from shfes_opt.evaluation.metrics import speed_metrics
+    from shfes_opt.analysis.metrics import speed_metrics
     from shfes_opt.control.blocks import CrossGains
-    from shfes_opt.plant import build_plant
+    from shfes_opt.system.plant import build_plant
     ctrl = load_controller(TUNING.parent / "results" / "tune-5000" / "controller.toml")
     twin = dataclasses.replace(ctrl, cross=CrossGains(p=0.0, d=0.0))
     roots = []

@@ -1,11 +1,11 @@
-"""Tests of shfes_opt.vectfit against rational functions with known poles and residues."""
+"""Tests of shfes_opt.numerics.vectfit against rational functions with known poles and residues."""
 
 import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 from scipy import signal
 
-from shfes_opt.vectfit import RationalFit, fit_residues, vector_fit
+from shfes_opt.numerics.vectfit import RationalFit, fit_residues, vector_fit
 
 TWO_PI = 2.0 * np.pi
 

@@ -1,10 +1,9 @@
-"""Linear analysis on numpy state-space matrices (plant-agnostic; the flywheel loop's evaluation built on it is
-:mod:`shfes_opt.evaluation`).
+"""Evaluation of the flywheel's closed loop (above :mod:`shfes_opt.system.closedloop`; the plant-agnostic tools it uses
+are in :mod:`shfes_opt.numerics`).
 
-- :mod:`.poles`: the pole sort order and the damping ratio.
-- :mod:`.modal`: symmetry blocks of A, modal sums and diagonal peaks.
-- :mod:`.freq`: frequency response, sensitivity peaks, harmonic (phasor) response.
-- :mod:`.margins`: loop-at-a-time gain and phase margins (re-exported by :mod:`.freq`).
-- :mod:`.iso14839`: ISO 14839-3 evaluation zones for the peak sensitivity.
-- :mod:`.campbell`: closed-loop eigenvalue sweeps over speed (whirl direction, Campbell and damping maps).
+- :mod:`.metrics`: per-speed metrics (poles, damping, sensitivity peaks, harmonic amplitudes under runout and
+  imbalance, the exact-eddy verdict) and the closed-loop report of ``shfes-analyze``.
+- :mod:`.check`: the pole-margin check over a speed range (``shfes-check``, the tuner's re-verification, the
+  schedule's verification).
+- :mod:`.sweep`: the sweep result folders of ``shfes-analyze --sweep``.
 """

@@ -19,8 +19,8 @@ import warnings
 from contextlib import contextmanager
 from typing import Any, Callable, Iterator
 
-from shfes_opt.files import NonFiniteOutput, OutFolderError, first_nonfinite
-from shfes_opt.params import ModelError, one_line
+from shfes_opt.output.files import NonFiniteOutput, OutFolderError, first_nonfinite
+from shfes_opt.inputs.params import InputError, one_line
 
 EXIT_BAD_INPUT = 2
 EXIT_EVALUATION = 3
@@ -57,10 +57,10 @@ class Parser(argparse.ArgumentParser):
 @contextmanager
 def stage(name: str) -> Iterator[None]:
     """Label the work in the block: a numerical failure in it becomes an :class:`EvaluationError` (exit 3)
-    naming ``name``; bad input (ModelError, UsageError, OutFolderError) passes through as it is."""
+    naming ``name``; bad input (InputError, UsageError, OutFolderError) passes through as it is."""
     try:
         yield
-    except (ModelError, UsageError, OutFolderError, EvaluationError):
+    except (InputError, UsageError, OutFolderError, EvaluationError):
         raise
     except NonFiniteOutput as exc:
         raise EvaluationError(name, exc) from exc
@@ -82,7 +82,7 @@ def run(prog: str, body: Callable[[], int]) -> int:
             devnull = os.open(os.devnull, os.O_WRONLY)
             os.dup2(devnull, sys.stdout.fileno())
             return 0
-        except (ModelError, UsageError, OutFolderError) as exc:
+        except (InputError, UsageError, OutFolderError) as exc:
             return _fail(prog, exc, EXIT_BAD_INPUT)
         except EvaluationError as exc:
             return _fail(prog, exc, EXIT_EVALUATION)
@@ -146,31 +146,31 @@ def check_grid(what: str, lo: float, hi: float, step: float) -> None:
 
 def check_input_file(path: str) -> None:
     """Refuse an input path that is not a regular file of at most a megabyte before anything opens it (a FIFO
-    would block, /dev/zero eat memory): ModelError naming the file."""
-    from shfes_opt.params import read_input_file
+    would block, /dev/zero eat memory): InputError naming the file."""
+    from shfes_opt.inputs.params import read_input_file
     read_input_file(path)
 
 
 def model_file(explicit: str | None, claims: dict, owner: str) -> str:
     """The plant a command runs a controller on: ``--model`` when given, else the model the claims of the
-    controller or schedule file ``owner`` name (ModelError naming ``owner`` and ``claims.model`` when there is no
+    controller or schedule file ``owner`` name (InputError naming ``owner`` and ``claims.model`` when there is no
     such file), else the default model."""
-    from shfes_opt.files import project_file
-    from shfes_opt.model import DEFAULT_MODEL
+    from shfes_opt.inputs.data import named_file
+    from shfes_opt.inputs.data import DEFAULT_MODEL
     if explicit is not None:
         return explicit
     if "model" not in claims:
         return str(DEFAULT_MODEL)
-    path = project_file(claims["model"])
+    path = named_file(claims["model"])
     if not path.is_file():
-        raise ModelError(owner, "claims.model", claims["model"],
-                         f"no such model file {path} (names are relative to the project root; --model FILE overrides)")
+        raise InputError(owner, "claims.model", claims["model"],
+                         f"no such model file {path} (names are relative to the data root, shfes_opt/data: models/, tuning/, results/; --model FILE overrides)")
     return str(path)
 
 
 def rated_rpm(model) -> float:
     """The model's rated speed [rpm]."""
-    from shfes_opt.model import RPM
+    from shfes_opt.units import RPM
     return model.rotor.rated_speed_rad_per_s / RPM
 
 
@@ -179,12 +179,12 @@ def build_plant_checked(model):
     file's error bounds) is bad input (exit 2, naming the file); any numerical failure is exit 3."""
     import numpy as np
 
-    from shfes_opt.params import FILE_KEY
-    from shfes_opt.plant import build_plant
+    from shfes_opt.inputs.params import FILE_KEY
+    from shfes_opt.system.plant import build_plant
     with stage("building the plant"):
         try:
             return build_plant(model)
         except np.linalg.LinAlgError:
             raise
         except ValueError as exc:
-            raise ModelError(model.path, FILE_KEY, None, str(exc)) from None
+            raise InputError(model.path, FILE_KEY, None, str(exc)) from None

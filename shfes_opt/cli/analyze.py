@@ -10,11 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
-from shfes_opt.model import (AMPLIFIER_OPTIONS, DEFAULT_MODEL, EDDY_OPTIONS, HOUSING_OPTIONS, MAX_EDDY_ORDER,
+from shfes_opt.inputs.data import DEFAULT_MODEL, record_name
+from shfes_opt.inputs.model import (AMPLIFIER_OPTIONS, EDDY_OPTIONS, HOUSING_OPTIONS, MAX_EDDY_ORDER,
                              SENSOR_OPTIONS)
 from shfes_opt.cli import (MAX_GRID_POINTS, MAX_OVERSPEED, Parser, UsageError, build_plant_checked, check_grid,
                            check_speed, emit_json, emit_text, model_file, rated_rpm, run, stage)
-from shfes_opt.files import PROJECT, locked_out_folder
+from shfes_opt.output.files import locked_out_folder
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -31,7 +32,7 @@ def _parser() -> argparse.ArgumentParser:
                         f"most {MAX_GRID_POINTS} speeds)")
     p.add_argument("--out", metavar="DIR", help="folder for the sweep's CSV, JSON and PNG files")
     p.add_argument("--model", help="plant description (TOML) (default: the model the controller's or schedule's "
-                                    f"[claims] name, else {DEFAULT_MODEL.relative_to(PROJECT)})")
+                                    f"[claims] name, else {record_name(DEFAULT_MODEL)})")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.add_argument("--housing", choices=HOUSING_OPTIONS, help="override the model's housing option")
     p.add_argument("--eddy", choices=EDDY_OPTIONS, help="override the model's eddy-current option")
@@ -46,7 +47,7 @@ def _parser() -> argparse.ArgumentParser:
 def parse_sweep(text: str, rated: float | None = None) -> np.ndarray:
     """``FROM:TO:STEP`` [rpm] into the speeds, ends included (at most MAX_GRID_POINTS; with ``rated`` [rpm],
     TO at most MAX_OVERSPEED times it)."""
-    from shfes_opt.evaluation.check import speed_grid
+    from shfes_opt.analysis.check import speed_grid
     try:
         a, b, step = (float(v) for v in text.split(":"))
     except ValueError:
@@ -61,9 +62,9 @@ def parse_sweep(text: str, rated: float | None = None) -> np.ndarray:
 
 def load_inputs(args, overrides: dict):
     """Controller or schedule, and the model (``--model``, else the one their claims name; with option
-    overrides); ModelError on a bad file. Returns (model, controller, schedule or None)."""
+    overrides); InputError on a bad file. Returns (model, controller, schedule or None)."""
     from shfes_opt.control.controller import load_controller
-    from shfes_opt.model import load_model
+    from shfes_opt.inputs.model import load_model
     from shfes_opt.tuning.schedule import load_schedule
     controller = load_controller(args.controller) if args.controller else None
     sched = load_schedule(args.schedule) if args.schedule else None
@@ -106,7 +107,7 @@ def _main(args) -> int:
             model = model.with_eddy_order(args.eddy_order)
         except ValueError as exc:  # e.g. --eddy-order above what the model's n_samples can fit
             raise UsageError(f"{model.path}: {exc}") from None
-    from shfes_opt.parallel import single_blas_thread
+    from shfes_opt.numerics.parallel import single_blas_thread
     if speeds is not None:
         with locked_out_folder(args.out), single_blas_thread():
             return _run(args, model, controller, speeds, theta)
@@ -115,22 +116,22 @@ def _main(args) -> int:
 
 
 def _run(args, model, controller, speeds, theta=None) -> int:
-    from shfes_opt.files import project_name
+    from shfes_opt.inputs.data import record_name
     plant = build_plant_checked(model)
     if args.open_loop:
-        from shfes_opt.openloop import open_loop_report
+        from shfes_opt.system.openloop import open_loop_report
         with stage(f"open-loop analysis at {args.speed:g} rpm"):
             report = open_loop_report(plant, args.speed)
             out = report.to_json() if args.json else report.to_text()
         emit_json(out, "open-loop report") if args.json else emit_text(out, "open-loop report")
         return 0
 
-    from shfes_opt.evaluation.metrics import analyze
-    from shfes_opt.closedloop import build_closed_loop
+    from shfes_opt.analysis.metrics import analyze
+    from shfes_opt.system.closedloop import build_closed_loop
     with stage("building the closed loop"):
         cl = build_closed_loop(plant, controller)
     if speeds is not None:
-        from shfes_opt.evaluation.sweep import run_sweep
+        from shfes_opt.analysis.sweep import run_sweep
         with stage(f"sweep over {len(speeds)} speeds {speeds[0]:g}..{speeds[-1]:g} rpm"):
             summary = run_sweep(cl, speeds, Path(args.out))
         if args.json:
@@ -146,12 +147,12 @@ def _run(args, model, controller, speeds, theta=None) -> int:
         result = analyze(cl, args.speed, theta)
         if args.json:
             out = result.to_json()
-            out["controller"] = {"name": controller.name, "path": project_name(controller.path),
+            out["controller"] = {"name": controller.name, "path": record_name(controller.path),
                                  "sha256": controller.sha256}
-            out["model"] = {"name": model.name, "path": project_name(model.path), "sha256": model.sha256}
+            out["model"] = {"name": model.name, "path": record_name(model.path), "sha256": model.sha256}
         else:
-            head = (f"model {model.name} ({project_name(model.path)}); controller {controller.name} "
-                    f"({project_name(controller.path)})\n")
+            head = (f"model {model.name} ({record_name(model.path)}); controller {controller.name} "
+                    f"({record_name(controller.path)})\n")
             text = result.to_text()
     emit_json(out, "closed-loop report") if args.json else emit_text(text, "closed-loop report", head=head)
     return 0

@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import sys
 
-from shfes_opt.model import DEFAULT_MODEL, load_model
+from shfes_opt.inputs.data import DEFAULT_MODEL
+from shfes_opt.inputs.model import load_model
 
 
 def assumption_table(path: str = str(DEFAULT_MODEL)) -> str:

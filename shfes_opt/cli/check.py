@@ -15,9 +15,10 @@ import time
 
 from shfes_opt.cli import (MAX_GRID_POINTS, MAX_OVERSPEED, Parser, UsageError, build_plant_checked, check_grid,
                            check_input_file, check_speed, emit_text, model_file, rated_rpm, run, stage)
-from shfes_opt.files import PROJECT, project_name
-from shfes_opt.model import DEFAULT_MODEL, MAX_EDDY_ORDER
-from shfes_opt.parallel import single_blas_thread
+from shfes_opt.inputs.data import record_name
+from shfes_opt.inputs.data import DEFAULT_MODEL
+from shfes_opt.inputs.model import MAX_EDDY_ORDER
+from shfes_opt.numerics.parallel import single_blas_thread
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -26,7 +27,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="controller file(s) (TOML) or gain schedule(s) (schedule.json, checked with the "
                         "interpolated gains at every speed)")
     p.add_argument("--model", help="plant description (default: the model each file's [claims] name, else "
-                                    f"{DEFAULT_MODEL.relative_to(PROJECT)})")
+                                    f"{record_name(DEFAULT_MODEL)})")
     p.add_argument("--from", dest="from_rpm", type=float, help="lowest speed [rpm] (default 2500)")
     p.add_argument("--to", dest="to_rpm", type=float,
                    help=f"highest speed [rpm] (default 5000; at most {MAX_OVERSPEED:g} x the model's rated speed)")
@@ -52,9 +53,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(args) -> int:
-    from shfes_opt.evaluation.check import Floors, check, speed_grid
-    from shfes_opt.closedloop import build_closed_loop
-    from shfes_opt.model import load_model
+    from shfes_opt.analysis.check import Floors, check, speed_grid
+    from shfes_opt.system.closedloop import build_closed_loop
+    from shfes_opt.inputs.model import load_model
     if not (math.isfinite(args.step) and 0 < args.step <= 10.0):
         raise UsageError(f"--step = {args.step!r}: must be in (0, 10] rpm (the check sweeps densely)")
     for flag, v in (("--from", args.from_rpm), ("--to", args.to_rpm), ("--min-damping", args.min_damping),
@@ -107,7 +108,7 @@ def _main(args) -> int:
         with stage(f"checking {c.path} over {speeds[0]:g}..{speeds[-1]:g} rpm"), single_blas_thread():
             result = check(build_closed_loop(plant, c), speeds, floors, theta=theta)
         exact = (f" (exact eddy {result.worst['exact_eddy_max_real_part']:.4g})" if floors.exact_eddy else "")
-        body = (f"{speeds.size} speeds {speeds[0]:g}..{speeds[-1]:g} rpm on {project_name(model_name)}; floors: "
+        body = (f"{speeds.size} speeds {speeds[0]:g}..{speeds[-1]:g} rpm on {record_name(model_name)}; floors: "
                 f"{floors.describe()}"
                 f"{' (claimed)' if args.claimed else ''}; {time.perf_counter() - t0:.1f} s; worst: max Re "
                 f"{result.worst['max_real_part']:.4g}{exact} 1/s, damping {result.worst['min_damping_ratio']:.4g}, "

@@ -28,10 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-from shfes_opt.cli.tune import SCHEDULE_SPEC
-from shfes_opt.model import DEFAULT_MODEL
+from shfes_opt.inputs.data import DEFAULT_MODEL, SCHEDULE_SPEC, record_name
 from shfes_opt.cli import MAX_OVERSPEED, Parser, UsageError, check_grid, check_speed, rated_rpm, run, stage
-from shfes_opt.files import PROJECT, locked_out_folder, write_folder
+from shfes_opt.output.files import locked_out_folder, write_folder
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -42,7 +41,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--step", type=float, default=250.0, help="design-speed step [rpm] (250)")
     p.add_argument("--spec", default=str(SCHEDULE_SPEC), help="tuning specification [default: %(default)s]")
     p.add_argument("--model", default=str(DEFAULT_MODEL),
-                   help=f"plant description [default: {DEFAULT_MODEL.relative_to(PROJECT)}]")
+                   help=f"plant description [default: {record_name(DEFAULT_MODEL)}]")
     p.add_argument("--out", metavar="DIR", help="result folder (default: results/schedule-FROM-TO)")
     p.add_argument("--jobs", type=int, default=1, help="processes: 2 tunes the two chains at once (1)")
     p.add_argument("--max-iter", type=int, help="IPOPT iterations per design point (default: the spec's)")
@@ -52,8 +51,8 @@ def _parser() -> argparse.ArgumentParser:
 
 def _chain_worker(spec_path: str, model_path: str, name: str, rpms: list, theta0, iters: list, echo: bool):
     """One chain in a worker process (CasADi callbacks do not pickle: the problem is rebuilt there)."""
-    from shfes_opt.model import load_model
-    from shfes_opt.parallel import single_blas_thread
+    from shfes_opt.inputs.model import load_model
+    from shfes_opt.numerics.parallel import single_blas_thread
     from shfes_opt.tuning.nlp import TuningProblem
     from shfes_opt.tuning.spec import load_spec
     with single_blas_thread():
@@ -71,8 +70,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(args) -> int:
-    from shfes_opt.evaluation.check import speed_grid
-    from shfes_opt.model import load_model
+    from shfes_opt.analysis.check import speed_grid
+    from shfes_opt.inputs.model import load_model
     from shfes_opt.tuning.spec import load_spec
     for name in ("lo", "hi", "step"):
         v = getattr(args, name)
@@ -92,7 +91,7 @@ def _main(args) -> int:
     check_grid("the verification grid (every 10 rpm)", args.lo, args.hi, 10.0)
     out = Path(args.out) if args.out else Path("results") / f"schedule-{args.lo:g}-{args.hi:g}"
     designs = speed_grid(args.lo, args.hi, args.step)[::-1]            # top speed first
-    from shfes_opt.parallel import single_blas_thread
+    from shfes_opt.numerics.parallel import single_blas_thread
     with locked_out_folder(out), single_blas_thread(), stage("tuning and verifying the schedule"):
         return _run(args, spec, model, designs, out)
 
@@ -188,9 +187,9 @@ def _verify(args, spec, model, base, results, done, floors):
     ``verdicts`` by plant label, ``refinements`` the design speeds added [rpm]; or None (after printing the
     shortfalls) when it still falls short after ``MAX_REFINEMENTS`` rounds or a midway point cannot be met.
     """
-    from shfes_opt.closedloop import build_closed_loop
-    from shfes_opt.evaluation.check import check, speed_grid
-    from shfes_opt.plant import build_plant
+    from shfes_opt.system.closedloop import build_closed_loop
+    from shfes_opt.analysis.check import check, speed_grid
+    from shfes_opt.system.plant import build_plant
     from shfes_opt.tuning.schedule import GainSchedule
     meta = {"spec": spec.name, "spec_sha256": spec.sha256, "model_sha256": model.sha256,
             **{f"{k}_sha256": c.sha256 for k, c in (("start_high", spec.start_high), ("start_low", spec.start_low))
@@ -223,7 +222,7 @@ def _per_speed_rows(cl, grid, sched) -> list[dict]:
     """One row per verification speed for the first plant: the least damping ratio, the sensitivity peaks and
     the amplifier voltage amplitudes per axis (``per_speed.csv`` and the figures)."""
     from shfes_opt.components.bearing import AXIS_NAMES
-    from shfes_opt.evaluation.metrics import speed_metrics
+    from shfes_opt.analysis.metrics import speed_metrics
     rows = []
     for rpm in grid:
         m = speed_metrics(cl, rpm, sched.theta(rpm))
@@ -385,7 +384,7 @@ def _gains_figure(grid, th: np.ndarray, free: list[str], design_rpm) -> bytes:
     relative to their top-speed value, notch depths as they are (a depth near 0 has no useful ratio); thin lines
     at the design speeds."""
     from matplotlib.figure import Figure
-    from shfes_opt.files import png_bytes
+    from shfes_opt.output.files import png_bytes
     from shfes_opt.tuning.result import FIGURE_DPI
     fig = Figure(figsize=(11, 7.5), layout="constrained")
     axes = fig.subplots(2, 2, sharex=True).ravel()
@@ -407,7 +406,7 @@ def _gains_figure(grid, th: np.ndarray, free: list[str], design_rpm) -> bytes:
 
 def _figures(grid, rows, sched, free, idx) -> dict[str, bytes]:
     from matplotlib.figure import Figure
-    from shfes_opt.files import png_bytes
+    from shfes_opt.output.files import png_bytes
     from shfes_opt.tuning.result import FIGURE_DPI
     out = {"gains.png": _gains_figure(grid, np.array([sched.theta(r)[idx] for r in grid]), free, sched.design_rpm)}
     for key, ylabel, fname in (("min_damping_ratio", "least damping ratio (poles < 1 kHz)", "damping.png"),

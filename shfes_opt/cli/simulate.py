@@ -25,10 +25,10 @@ import sys
 from pathlib import Path
 
 from shfes_opt.cli import model_file
-from shfes_opt.files import PROJECT, locked_out_folder
-from shfes_opt.model import DEFAULT_MODEL
+from shfes_opt.output.files import locked_out_folder
+from shfes_opt.inputs.data import DATA, DEFAULT_MODEL, record_name
 
-TUNING = PROJECT / "tuning"
+TUNING = DATA / "tuning"
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -41,7 +41,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, help="simulated time [s] (default: the scenario's)")
     p.add_argument("--out", required=True, metavar="DIR", help="result folder")
     p.add_argument("--model", help="plant description (default: the model the controller's or schedule's [claims] "
-                                    f"name, else {DEFAULT_MODEL.relative_to(PROJECT)})")
+                                    f"name, else {record_name(DEFAULT_MODEL)})")
     p.add_argument("--method", choices=("modal", "cvodes"), default="modal", help="integration [default: modal]")
     p.add_argument("--substeps", type=int, default=1, help="plant steps per sample, modal method [default: 1]")
     p.add_argument("--rtol", type=float, default=1e-8, help="CVODES relative tolerance [default: 1e-8]")
@@ -62,10 +62,10 @@ def _scenario_path(name: str) -> Path:
 def main(argv: list[str] | None = None) -> int:
     """Run ``shfes-simulate``; returns the exit status."""
     args = _parser().parse_args(argv)
-    from shfes_opt.params import ModelError
+    from shfes_opt.inputs.params import InputError
     try:
         return _main(args)
-    except (ModelError, ValueError) as exc:
+    except (InputError, ValueError) as exc:
         print(f"shfes-simulate: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
         return 2
     except (FloatingPointError, ArithmeticError, RuntimeError) as exc:
@@ -75,8 +75,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def _main(args) -> int:
     from shfes_opt.control.controller import load_controller
-    from shfes_opt.model import load_model
-    from shfes_opt.parallel import single_blas_thread
+    from shfes_opt.inputs.model import load_model
+    from shfes_opt.numerics.parallel import single_blas_thread
     from shfes_opt.sim.loop import LoopSettings
     from shfes_opt.sim.result import simulate
     from shfes_opt.sim.scenario import load_scenario

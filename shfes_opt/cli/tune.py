@@ -17,11 +17,9 @@ import sys
 from pathlib import Path
 
 from shfes_opt.cli import MAX_OVERSPEED, Parser, UsageError, check_speed, rated_rpm, run, stage
-from shfes_opt.files import PROJECT, locked_out_folder, write_folder
-from shfes_opt.model import DEFAULT_MODEL
+from shfes_opt.output.files import locked_out_folder, write_folder
+from shfes_opt.inputs.data import DEFAULT_MODEL, DEFAULT_SPEC, record_name
 
-DEFAULT_SPEC = PROJECT / "tuning" / "full-speed.toml"
-SCHEDULE_SPEC = PROJECT / "tuning" / "schedule.toml"
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -32,7 +30,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--from", dest="start", metavar="CONTROLLER",
                    help="start controller file (structure and starting point; default: the spec's)")
     p.add_argument("--model", default=str(DEFAULT_MODEL),
-                   help=f"plant description [default: {DEFAULT_MODEL.relative_to(PROJECT)}]")
+                   help=f"plant description [default: {record_name(DEFAULT_MODEL)}]")
     p.add_argument("--out", metavar="DIR", help="result folder (default: results/tune-SPEED)")
     p.add_argument("--max-iter", type=int, help="IPOPT iterations (default: the spec's)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
@@ -46,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(args) -> int:
-    from shfes_opt.model import load_model
+    from shfes_opt.inputs.model import load_model
     from shfes_opt.tuning.spec import load_spec
     if args.speed is not None and not (math.isfinite(args.speed) and args.speed > 0):
         raise UsageError(f"--speed = {args.speed!r}: must be a finite speed > 0 [rpm]")
@@ -61,15 +59,15 @@ def _main(args) -> int:
     check_speed(f"{args.spec}: design speeds up to", max(spec.speeds_rpm), rated)
     design = sorted(spec.speeds_rpm)[len(spec.speeds_rpm) // 2]
     out = Path(args.out) if args.out else Path("results") / f"tune-{design:g}"
-    from shfes_opt.parallel import single_blas_thread
+    from shfes_opt.numerics.parallel import single_blas_thread
     with locked_out_folder(out), single_blas_thread():
         return _run(args, spec, model, design, out)
 
 
 def _run(args, spec, model, design: float, out: Path) -> int:
-    from shfes_opt.closedloop import build_closed_loop
-    from shfes_opt.files import require_finite
-    from shfes_opt.plant import build_plant
+    from shfes_opt.system.closedloop import build_closed_loop
+    from shfes_opt.output.files import require_finite
+    from shfes_opt.system.plant import build_plant
     from shfes_opt.tuning import result as R
     from shfes_opt.tuning.nlp import TuningProblem, solve
     stream = None if args.quiet else sys.stderr

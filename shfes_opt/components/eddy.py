@@ -33,7 +33,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import brentq
 
-from shfes_opt.vectfit import fit_residues, vector_fit
+from shfes_opt.numerics.vectfit import fit_residues, vector_fit
 
 __all__ = [
     "EddyParams",

@@ -21,8 +21,8 @@ import numpy as np
 from shfes_opt.components.bearing import AXIS_GROUPS
 from shfes_opt.control.blocks import (CrossGains, DerivativeFilter, Digital, Lag, Lead, Lowpass, Notch, PDGains,
                                       pd_matrices)
-from shfes_opt.params import ModelError, Provenance, Section, open_parameter_file
-from shfes_opt.ranges import CONTROLLER_RANGES
+from shfes_opt.inputs.params import InputError, Provenance, Section, open_parameter_file
+from shfes_opt.inputs.ranges import CONTROLLER_RANGES
 
 GROUPS = ("tilt", "radial", "axial")
 STAGE_TYPES = {"lead": Lead, "lag": Lag, "notch": Notch, "lowpass": Lowpass}
@@ -232,7 +232,7 @@ def load_controller(path: str | Path) -> Controller:
                     elif f.name == "depth" and not s.has("depth"):
                         kw["depth"] = 1.0      # the paper's full notch (Eq. 25)
                     else:
-                        kw[f.name] = s.number(f.name)        # its range: shfes_opt.ranges
+                        kw[f.name] = s.number(f.name)        # its range: shfes_opt.inputs.ranges
                 s.done()
                 items.append(cls(**kw))
             stages[g] = tuple(items)
@@ -253,7 +253,7 @@ _FREQUENCY_FIELDS = ("center_hz", "zero_hz", "pole_hz", "frequency_hz")
 
 def _cross_checks(top: Section, dg: Section, digital: Digital, derivative: DerivativeFilter,
                   gains: dict[str, PDGains], stages: dict[str, tuple]) -> None:
-    """Relations that physics demands between a controller's fields (one-line ModelError each)."""
+    """Relations that physics demands between a controller's fields (one-line InputError each)."""
     nyquist = digital.sample_rate_hz / 2.0
     if derivative.cutoff_hz >= nyquist:
         raise top.error("derivative.cutoff_hz", derivative.cutoff_hz,
@@ -272,7 +272,7 @@ def _cross_checks(top: Section, dg: Section, digital: Digital, derivative: Deriv
                                                   "above 16 s)")
 
 
-#: Floors a controller file may claim to meet (see :mod:`shfes_opt.evaluation.check`).
+#: Floors a controller file may claim to meet (see :mod:`shfes_opt.analysis.check`).
 CLAIMABLE_FLOORS = ("stability", "damping", "zone", "headroom")
 
 
@@ -312,4 +312,4 @@ def sensor_scaling(sensor_gains: np.ndarray) -> np.ndarray:
     return 1.0 / np.asarray(sensor_gains, dtype=float)
 
 
-__all__ = ["Controller", "load_controller", "sensor_scaling", "ModelError"]
+__all__ = ["Controller", "load_controller", "sensor_scaling", "InputError"]

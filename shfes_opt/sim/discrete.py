@@ -27,7 +27,7 @@ import numpy as np
 from shfes_opt.components.bearing import AXIS_GROUPS, AXIS_NAMES
 from shfes_opt.control.blocks import DerivativeFilter, Lag, Lead, Lowpass, Notch, pd_matrices
 from shfes_opt.control.controller import Controller
-from shfes_opt.plant import StateLayout
+from shfes_opt.system.plant import StateLayout
 
 TWO_PI = 2.0 * np.pi
 

@@ -5,7 +5,7 @@ the plant is linear apart from the amplifiers' limits, the catcher bearing and, 
 
 * the plant's linear part at a reference speed (``Plant.linearize``), augmented with an exosystem that generates
   the runout (Eq. 20) and imbalance (Eq. 14) harmonics at the spin phase, is stepped *exactly* in real modal
-  coordinates (:mod:`shfes_opt.sim.modal`), with the held command as a ZOH input;
+  coordinates (:mod:`shfes_opt.sim.modal_step`), with the held command as a ZOH input;
 * the amplifier limits enter as a voltage correction ``dV = V_true - K (G v - i)`` on the coil rows, whose end
   values come from the exact scalar coil solution (:mod:`shfes_opt.sim.coil`), interpolated linearly over the
   step (FOH; exact while the amplifier is linear, second order while it saturates);
@@ -28,10 +28,10 @@ import numpy as np
 
 from shfes_opt.components.catcher import CatcherParams, contact_force, contact_margin
 from shfes_opt.control.controller import Controller, sensor_scaling
-from shfes_opt.plant import Plant
+from shfes_opt.system.plant import Plant
 from shfes_opt.sim.coil import coil_correction
 from shfes_opt.sim.discrete import DiscreteController, build_discrete
-from shfes_opt.sim.modal import ModalStep, modal_step
+from shfes_opt.sim.modal_step import ModalStep, modal_step
 
 #: The numbers of one discretisation that the compiled step takes as inputs.
 PARAMETERS = ("phi", "gamma_v", "gamma_rare", "c_sample", "c_velocity", "w_out", "w_in",
@@ -148,7 +148,7 @@ class SampledLoop:
     Parameters
     ----------
     plant
-        The nonlinear plant (:func:`shfes_opt.plant.build_plant`).
+        The nonlinear plant (:func:`shfes_opt.system.plant.build_plant`).
     controller
         Controller structure and its own tuning vector (a schedule passes others per call).
     catcher

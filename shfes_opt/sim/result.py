@@ -3,7 +3,7 @@
 The folder holds ``summary.json``, ``timeseries.npz`` (decimated, float32; ``timeseries.csv`` on request), the
 figures (as the paper's Figs. 9-22: attitudes, trajectory, controller output and amplifier voltage, stator
 vibration; the lift-up's target profile), the scenario, the controller (or schedule) and the resolved model, so
-that the run can be repeated from the folder alone. It is written whole or not at all (:func:`shfes_opt.files.
+that the run can be repeated from the folder alone. It is written whole or not at all (:func:`shfes_opt.output.files.
 write_folder`).
 """
 
@@ -18,12 +18,13 @@ import numpy as np
 
 from shfes_opt.components.bearing import AXIS_NAMES
 from shfes_opt.control.controller import Controller, load_controller
-from shfes_opt.model import ModelParams
-from shfes_opt.plant import build_plant
+from shfes_opt.inputs.model import ModelParams
+from shfes_opt.system.plant import build_plant
 from shfes_opt.sim.loop import LoopSettings, SampledLoop
 from shfes_opt.sim.run import RunInputs, TimeSeries, rest_state, run
 from shfes_opt.sim.scenario import Scenario
 from shfes_opt.sim.summary import growth_fit, summarise
+from shfes_opt.units import to_rpm
 
 
 @dataclass
@@ -40,7 +41,7 @@ class SimulationResult:
     # ---- files -------------------------------------------------------------------------------------------------
     def files(self, decimate: int = 5, csv: bool = False) -> dict[str, bytes]:
         """The result folder's files (name -> bytes)."""
-        from shfes_opt.files import project_name
+        from shfes_opt.inputs.data import record_name
         ts = self.series
         sl = slice(None, None, max(int(decimate), 1))
         arrays = {"t": ts.t[sl], "omega": ts.omega[sl], "u_target": ts.u_target[sl]}
@@ -49,10 +50,10 @@ class SimulationResult:
         buf = io.BytesIO()
         np.savez_compressed(buf, **arrays)
         summary = dict(self.summary, files={
-            "scenario": project_name(self.scenario.path), "scenario_sha256": self.scenario.sha256,
-            "controller": project_name(self.controller.path), "controller_sha256": self.controller.sha256,
-            "schedule": project_name(self.schedule_path) if self.schedule_path else None,
-            "model": project_name(self.model.path), "model_sha256": self.model.sha256,
+            "scenario": record_name(self.scenario.path), "scenario_sha256": self.scenario.sha256,
+            "controller": record_name(self.controller.path), "controller_sha256": self.controller.sha256,
+            "schedule": record_name(self.schedule_path) if self.schedule_path else None,
+            "model": record_name(self.model.path), "model_sha256": self.model.sha256,
             "timeseries": "timeseries.npz", "timeseries_decimation": int(decimate),
             "timeseries_units": "SI (s, rad/s, V, rad, m, A, N); axes theta_x, theta_y, x, y, z"})
         out = {"summary.json": (json.dumps(summary, indent=1, default=_json_default) + "\n").encode(),
@@ -74,9 +75,9 @@ class SimulationResult:
         return out
 
     def save(self, out_dir: str | Path, decimate: int = 5, csv: bool = False) -> None:
-        """Write the result folder whole (:func:`shfes_opt.files.write_folder`: built beside it and swapped into
-        place; a summary holding NaN or infinity is refused, :class:`shfes_opt.files.NonFiniteOutput`)."""
-        from shfes_opt.files import require_finite, write_folder
+        """Write the result folder whole (:func:`shfes_opt.output.files.write_folder`: built beside it and swapped into
+        place; a summary holding NaN or infinity is refused, :class:`shfes_opt.output.files.NonFiniteOutput`)."""
+        from shfes_opt.output.files import require_finite, write_folder
         require_finite(self.summary, "summary.json")    # names the place; write_folder's parse only the file
         write_folder(out_dir, self.files(decimate=decimate, csv=csv))
 
@@ -165,7 +166,7 @@ class SimulationResult:
 def _png(fig) -> bytes:
     """A simulation figure (made through pyplot) as PNG at 80 dpi, then closed."""
     import matplotlib.pyplot as plt
-    from shfes_opt.files import png_bytes
+    from shfes_opt.output.files import png_bytes
     blob = png_bytes(fig, 80)
     plt.close(fig)
     return blob
@@ -190,13 +191,13 @@ def smooth_step(t: np.ndarray, start: float, length: float) -> np.ndarray:
 def linear_verdict(loop: SampledLoop, omega: float, theta: np.ndarray | None = None) -> dict:
     """The linearised continuous loop's (Pade dead time) rightmost root at ``omega`` [rad/s], and its rightmost
     oscillatory one (damping below 0.9: the fitted eddy model's real poles, about -0.53 1/s, are no vibration)."""
-    from shfes_opt.closedloop import build_closed_loop
+    from shfes_opt.system.closedloop import build_closed_loop
     cl = build_closed_loop(loop.plant, loop.controller)
     lam = np.linalg.eigvals(cl.system_matrix(omega, theta))
     k = int(np.argmax(lam.real))
     osc = lam[(lam.imag > 0) & (-lam.real / np.abs(lam) < 0.9)]
     j = int(np.argmax(osc.real))
-    return {"speed_rpm": omega * 60 / (2 * np.pi), "max_real_part_per_s": float(lam[k].real),
+    return {"speed_rpm": to_rpm(omega), "max_real_part_per_s": float(lam[k].real),
             "oscillatory_max_real_part_per_s": float(osc[j].real),
             "frequency_hz": float(osc[j].imag / (2 * np.pi)), "root": [float(osc[j].real), float(osc[j].imag)]}
 
@@ -224,8 +225,8 @@ def prepare(scenario: Scenario, model: ModelParams, controller: Controller, sche
         raise ValueError(f"{model.path}: the model has no [catcher] table (the simulation needs the catcher bearing)")
     clearance = model.catcher.radial_clearance_m
     if abs(scenario.initial_radial_m) >= clearance:
-        from shfes_opt.params import ModelError
-        raise ModelError(scenario.path, "run.initial_radial_m", scenario.initial_radial_m,
+        from shfes_opt.inputs.params import InputError
+        raise InputError(scenario.path, "run.initial_radial_m", scenario.initial_radial_m,
                          f"must lie inside the model's catcher.radial_clearance_m = {clearance:g} m ({model.path}; "
                          "the rotor cannot start inside the catcher ring)")
     plant = build_plant(model)
@@ -236,7 +237,7 @@ def prepare(scenario: Scenario, model: ModelParams, controller: Controller, sche
     envelope = (lambda t: smooth_step(t, 0.0, scenario.fade_in_s)) if scenario.fade_in_s > 0 else None
     theta = None
     if schedule is not None:
-        theta = lambda w: schedule.theta(w * 60 / (2 * np.pi))  # noqa: E731
+        theta = lambda w: schedule.theta(to_rpm(w))  # noqa: E731
     if scenario.kind == "liftup":
         x0 = rest_state(plant, model.catcher)
         x0[plant.layout["rotor_q"].start + 2] = scenario.initial_radial_m      # resting off centre (friction-free)
@@ -287,11 +288,11 @@ def simulate(scenario: Scenario, model: ModelParams, controller: Controller | No
                       else load_controller(scenario.resolve(scenario.controller)))
     loop, inputs, z_end, scenario = prepare(scenario, model, controller, schedule, duration_s, settings)
     ts = run(loop, inputs, progress=progress)
-    theta_of = (lambda w: schedule.theta(w * 60 / (2 * np.pi))) if schedule is not None else (lambda w: None)
+    theta_of = (lambda w: schedule.theta(to_rpm(w))) if schedule is not None else (lambda w: None)
     speeds = sorted({float(ts.omega[0]), float(ts.omega[-1])}, reverse=True)
-    linear = {f"{w * 60 / (2 * np.pi):.0f}_rpm": linear_verdict(loop, w, theta_of(w)) for w in speeds}
+    linear = {f"{to_rpm(w):.0f}_rpm": linear_verdict(loop, w, theta_of(w)) for w in speeds}
     summary = summarise(ts, scenario, loop, z_end, linear=linear)
-    lin0 = linear[f"{speeds[0] * 60 / (2 * np.pi):.0f}_rpm"]
+    lin0 = linear[f"{to_rpm(speeds[0]):.0f}_rpm"]
     if scenario.kind == "fullspeed" and lin0["oscillatory_max_real_part_per_s"] > 0:
         sat_tilt = np.flatnonzero(np.any((ts["sat_voltage"][:, :2] > 0) & (ts.t[:, None] > scenario.fade_in_s + 0.1),
                                          axis=1))

@@ -17,10 +17,10 @@ import casadi as ca
 import numpy as np
 
 from shfes_opt.components.catcher import CatcherParams
-from shfes_opt.plant import Plant
+from shfes_opt.system.plant import Plant
 from shfes_opt.sim.loop import PARAMETERS, RECORD, SampledLoop, exo_state
+from shfes_opt.units import RPM
 
-RPM = 2.0 * np.pi / 60.0
 
 
 @dataclass

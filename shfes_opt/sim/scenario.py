@@ -1,7 +1,7 @@
 """Scenario files (``tuning/liftup.toml``, ``tuning/fullspeed.toml``, ``tuning/ramp.toml``).
 
-Read like the other parameter files (:mod:`shfes_opt.params`): every number ``{ value, source }``, unknown and
-missing keys refused, one-line :class:`~shfes_opt.params.ModelError` naming the file, the key and the value.
+Read like the other parameter files (:mod:`shfes_opt.inputs.params`): every number ``{ value, source }``, unknown and
+missing keys refused, one-line :class:`~shfes_opt.inputs.params.InputError` naming the file, the key and the value.
 Speeds are in rpm in the file, rad/s inside.
 
 Kinds:
@@ -18,12 +18,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from shfes_opt.files import project_file
-from shfes_opt.params import ModelError, Section, open_parameter_file
-from shfes_opt.ranges import SCENARIO_RANGES
+from shfes_opt.inputs.data import named_file
+from shfes_opt.inputs.params import InputError, Section, open_parameter_file
+from shfes_opt.inputs.ranges import SCENARIO_RANGES
+from shfes_opt.units import RPM
 
 KINDS = ("liftup", "fullspeed", "ramp")
-RPM = 2.0 * 3.141592653589793 / 60.0
 
 
 @dataclass(frozen=True)
@@ -54,14 +54,14 @@ class Scenario:
 
     def resolve(self, path: str) -> Path:
         """A file named in the scenario: relative to the project root."""
-        return project_file(path)
+        return named_file(path)
 
 
 def _path_string(sec: Section, key: str, allow_empty: bool = False) -> str:
     value = sec.string(key)
     if not value and allow_empty:
         return ""
-    if not project_file(value).is_file():
+    if not named_file(value).is_file():
         raise sec.error(key, value, "no such file (paths are relative to the project root)")
     return value
 
@@ -112,7 +112,7 @@ def load_scenario(path: str | Path) -> Scenario:
         if speed <= 0:
             raise r.error("speed_rpm", speed / RPM, "a full-speed run needs a positive speed")
     if extra and extra["ramp_start_s"] + extra["ramp_duration_s"] > duration:
-        raise ModelError(path, f"{kind}.ramp_duration_s", extra["ramp_duration_s"],
+        raise InputError(path, f"{kind}.ramp_duration_s", extra["ramp_duration_s"],
                          f"ramp_start_s + ramp_duration_s must not exceed run.duration_s = {duration:g}")
     top.done()
     return Scenario(name=name, description=description, kind=kind, path=str(path), sha256=digest,

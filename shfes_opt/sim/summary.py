@@ -27,6 +27,7 @@ from scipy.optimize import minimize
 
 from shfes_opt.components.bearing import AXIS_NAMES
 from shfes_opt.sim.run import TimeSeries
+from shfes_opt.units import to_rpm
 
 GROWTH_TOL = 1.05
 
@@ -123,8 +124,8 @@ def summarise(ts: TimeSeries, scenario, loop, z_target_end: float = 0.0, linear:
     out = {
         "scenario": scenario.name, "kind": scenario.kind, "controller": loop.controller.name,
         "duration_s": float(ts.t[-1] + dt), "samples": int(ts.t.size), "sample_rate_hz": 1.0 / dt,
-        "speed_rpm_start": float(ts.omega[0] * 60 / (2 * np.pi)),
-        "speed_rpm_end": float(ts.omega[-1] * 60 / (2 * np.pi)),
+        "speed_rpm_start": float(to_rpm(ts.omega[0])),
+        "speed_rpm_end": float(to_rpm(ts.omega[-1])),
         "evaluation_window_s": [float(ts.t[win.start]), float(ts.t[-1] + dt)],
         "stable": stable, "levitated": levitated, "growing": growing, "saturated_in_window": saturated_window,
         "channels": channels,

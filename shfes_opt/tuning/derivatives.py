@@ -5,7 +5,7 @@ The linearised loop's matrices are CasADi expressions of the tuning vector theta
 are exact CasADi Jacobians, built once per closed loop and evaluated per speed as sparse arrays. From them:
 
 * a simple eigenvalue: ``d lambda = l dA r`` with r the right eigenvector and l the matching row of ``V^-1``
-  (so ``l r = 1``); eigenvectors come from the symmetry blocks (:mod:`shfes_opt.analysis.modal`), where the x/y
+  (so ``l r = 1``); eigenvectors come from the symmetry blocks (:mod:`shfes_opt.numerics.modal`), where the x/y
   repeated eigenvalues are split and every eigenvalue is simple;
 * a transfer value ``g = c^T (sI - A)^-1 b + d`` at a fixed point s:
   ``dg = y^T dA x + dc^T x + y^T db + dd`` with ``x = (sI - A)^-1 b`` and ``y^T = c^T (sI - A)^-1``.
@@ -22,8 +22,8 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
-from shfes_opt.analysis.modal import ModalForm
-from shfes_opt.closedloop import LIN_OUTPUTS, ClosedLoop
+from shfes_opt.numerics.modal import ModalForm
+from shfes_opt.system.closedloop import LIN_OUTPUTS, ClosedLoop
 
 #: The linear-function outputs whose derivatives the goals need.
 NEEDED = ("A", "B") + tuple(f"{m}_{o}" for o in ("e", "v_cmd", "v_amp", "i_coil") for m in ("C", "D"))

@@ -20,10 +20,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shfes_opt.evaluation.metrics import harmonic_sources
-from shfes_opt.analysis.modal import ModalForm, diagonal_peaks
-from shfes_opt.analysis.poles import damping_ratios
-from shfes_opt.closedloop import ClosedLoop, LinearClosedLoop
+from shfes_opt.analysis.metrics import harmonic_sources
+from shfes_opt.numerics.modal import ModalForm, diagonal_peaks
+from shfes_opt.numerics.poles import damping_ratios
+from shfes_opt.system.closedloop import ClosedLoop, LinearClosedLoop
 from shfes_opt.tuning.derivatives import SparseDerivative, block_solve, eigen_derivatives, transfer_derivative
 
 #: Poles damped more than this are the eddy fit's stand-ins for its branch cut or plain real modes: no floor.

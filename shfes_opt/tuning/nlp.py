@@ -21,10 +21,11 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from shfes_opt.evaluation.metrics import modal_form_of
-from shfes_opt.closedloop import build_closed_loop
-from shfes_opt.model import RPM, ModelParams
-from shfes_opt.plant import build_plant
+from shfes_opt.analysis.metrics import modal_form_of
+from shfes_opt.system.closedloop import build_closed_loop
+from shfes_opt.inputs.model import ModelParams
+from shfes_opt.units import RPM
+from shfes_opt.system.plant import build_plant
 from shfes_opt.tuning.derivatives import LoopDerivatives
 from shfes_opt.tuning.goals import MaxSensitivity, ScenarioEval
 from shfes_opt.tuning.spec import TuningSpec

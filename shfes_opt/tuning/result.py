@@ -8,33 +8,24 @@ import json
 
 import numpy as np
 
-from shfes_opt.evaluation.metrics import modal_form_of, speed_metrics
-from shfes_opt.analysis.iso14839 import zone as iso_zone
-from shfes_opt.evaluation.check import Floors, check, speed_grid
-from shfes_opt.closedloop import build_closed_loop
+from shfes_opt.analysis.metrics import modal_form_of, speed_metrics
+from shfes_opt.numerics.iso14839 import zone as iso_zone
+from shfes_opt.analysis.check import Floors, check, speed_grid
+from shfes_opt.system.closedloop import build_closed_loop
 from shfes_opt.components.bearing import AXIS_NAMES
 from shfes_opt.control.controller import CLAIMABLE_FLOORS, Controller
-from shfes_opt.files import png_bytes, project_name
-from shfes_opt.model import RPM, ModelParams
-from shfes_opt.params import Provenance
-from shfes_opt.plant import build_plant
+from shfes_opt.inputs.data import record_name
+from shfes_opt.output.files import png_bytes
+from shfes_opt.inputs.model import ModelParams
+from shfes_opt.units import RPM
+from shfes_opt.inputs.params import Provenance
+from shfes_opt.system.plant import build_plant
 from shfes_opt.tuning.goals import AmplifierHeadroom, MinDamping
 from shfes_opt.tuning.nlp import SolveResult
-from shfes_opt.tuning.spec import TuningSpec
+from shfes_opt.tuning.spec import TuningSpec, provenance_key
 
 #: Resolution of the tuner's and the schedule's figures [dots per inch].
 FIGURE_DPI = 110
-
-
-def provenance_key(name: str) -> str:
-    """The controller file's key of a tuning variable, e.g. ``tilt.stage0.lead.center_hz`` ->
-    ``stages.tilt[0].center_hz``, ``tilt.p`` -> ``gains.tilt.p``."""
-    parts = name.split(".")
-    if len(parts) == 4 and parts[1].startswith("stage"):
-        return f"stages.{parts[0]}[{int(parts[1][5:])}].{parts[3]}"
-    if parts[0] == "derivative":
-        return name
-    return f"gains.{name}"
 
 
 def tuned_controller(spec: TuningSpec, theta: np.ndarray, label: str) -> Controller:
@@ -58,7 +49,7 @@ def claims(model: ModelParams, floors: Floors, lo: float, hi: float) -> dict:
     """What a verification over ``lo``..``hi`` rpm established: the band, the floors and the model file it ran on
     (a controller's ``[claims]``, a schedule's ``claims``)."""
     return {"from_rpm": float(lo), "to_rpm": float(hi), "min_damping": floors.min_damping, "zone": floors.zone,
-            "headroom": floors.headroom, "floors": list(CLAIMABLE_FLOORS), "model": project_name(model.path)}
+            "headroom": floors.headroom, "floors": list(CLAIMABLE_FLOORS), "model": record_name(model.path)}
 
 
 def claims_toml(table: dict) -> str:

@@ -5,7 +5,7 @@ parameter that is positive at every design point (gains, frequencies, widths), t
 (the cross terms). Between two neighbouring designs each parameter therefore moves monotonically from one tuned
 value to the next, a geometric mean halfway for gains; nothing about that interpolation guarantees stability, so
 the schedule is verified every 10 rpm across the whole range, between the design points as at them
-(:func:`shfes_opt.evaluation.check.check` with the schedule as a function of speed). Outside the range the end designs hold.
+(:func:`shfes_opt.analysis.check.check` with the schedule as a function of speed). Outside the range the end designs hold.
 
 File (``schedule.json``)::
 
@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from shfes_opt.control.controller import Controller, claimed_model, load_controller
-from shfes_opt.params import FILE_KEY, ModelError, read_input_file
+from shfes_opt.inputs.params import FILE_KEY, InputError, read_input_file
 
 KIND = "shfes-opt gain schedule"
 
@@ -60,8 +60,8 @@ class GainSchedule:
         return np.where(self.log, geometric, (1 - w) * a + w * b)
 
     def to_json(self) -> dict:
-        from shfes_opt.files import project_name
-        return dict(self.meta, kind=KIND, structure=project_name(self.structure.path),
+        from shfes_opt.inputs.data import record_name
+        return dict(self.meta, kind=KIND, structure=record_name(self.structure.path),
                     structure_sha256=self.structure.sha256,
                     parameters=self.structure.parameter_names(), log=[bool(b) for b in self.log],
                     design_speeds_rpm=[float(s) for s in self.design_rpm],
@@ -77,27 +77,27 @@ def load_schedule(path: str | Path) -> GainSchedule:
     try:
         data = json.loads(blob.decode("utf-8"))
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ModelError(p, FILE_KEY, str(p), f"is not a readable JSON schedule: {exc}") from None
+        raise InputError(p, FILE_KEY, str(p), f"is not a readable JSON schedule: {exc}") from None
     except RecursionError:
-        raise ModelError(p, FILE_KEY, str(p), "is not a readable JSON schedule: nested too deeply") from None
+        raise InputError(p, FILE_KEY, str(p), "is not a readable JSON schedule: nested too deeply") from None
     if not isinstance(data, dict) or data.get("kind") != KIND:
-        raise ModelError(p, "kind", data.get("kind") if isinstance(data, dict) else data, f"must be {KIND!r}")
+        raise InputError(p, "kind", data.get("kind") if isinstance(data, dict) else data, f"must be {KIND!r}")
     structure_path = p.parent / str(data.get("structure_file", ""))
     structure = load_controller(structure_path if structure_path.is_file() else Path(str(data.get("structure"))))
     names = structure.parameter_names()
     if data.get("parameters") != names:
-        raise ModelError(p, "parameters", data.get("parameters"), "do not match the structure's tuning variables")
+        raise InputError(p, "parameters", data.get("parameters"), "do not match the structure's tuning variables")
     speeds = np.asarray(data.get("design_speeds_rpm"), float)
     thetas = np.asarray(data.get("theta"), float)
     if speeds.ndim != 1 or speeds.size < 1 or not np.all(np.isfinite(speeds)) or np.any(np.diff(speeds) <= 0):
-        raise ModelError(p, "design_speeds_rpm", data.get("design_speeds_rpm"), "must be increasing finite speeds")
+        raise InputError(p, "design_speeds_rpm", data.get("design_speeds_rpm"), "must be increasing finite speeds")
     if thetas.shape != (speeds.size, len(names)) or not np.all(np.isfinite(thetas)):
-        raise ModelError(p, "theta", f"shape {thetas.shape}", f"must be {speeds.size} x {len(names)} finite numbers")
+        raise InputError(p, "theta", f"shape {thetas.shape}", f"must be {speeds.size} x {len(names)} finite numbers")
     claims = data.get("claims", {})
     if not isinstance(claims, dict):
-        raise ModelError(p, "claims", claims, "must be a table")
+        raise InputError(p, "claims", claims, "must be a table")
     if "model" in claims:
-        claimed_model(claims["model"], lambda reason: ModelError(p, "claims.model", claims["model"], reason))
+        claimed_model(claims["model"], lambda reason: InputError(p, "claims.model", claims["model"], reason))
     return GainSchedule.from_designs(structure, speeds, thetas, {k: v for k, v in data.items()
                                                                  if k in ("spec", "spec_sha256", "model_sha256",
                                                                           "claims")})

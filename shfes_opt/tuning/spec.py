@@ -3,7 +3,7 @@
 A spec names its start controller (structure and starting point, a controller file), the design speeds, the
 plants of a multi-model design, the free tuning variables with bounds and scaling, the objective and the goals
 (:mod:`shfes_opt.tuning.goals`). Every number is ``{ value, source }``; a bad entry is one line naming the file,
-the key and the value (``ModelError``, exit status 2 at the command line).
+the key and the value (``InputError``, exit status 2 at the command line).
 
 Example (``tuning/full-speed.toml``)::
 
@@ -36,9 +36,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from shfes_opt.control.controller import Controller, load_controller
-from shfes_opt.model import ModelParams
-from shfes_opt.params import ModelError, Provenance, Section, open_parameter_file
-from shfes_opt.ranges import CONTROLLER_RANGES, SPEC_RANGES
+from shfes_opt.inputs.model import ModelParams
+from shfes_opt.inputs.params import InputError, Provenance, Section, open_parameter_file
+from shfes_opt.inputs.ranges import CONTROLLER_RANGES, SPEC_RANGES
 from shfes_opt.tuning.goals import AmplifierHeadroom, Goal, MaxSensitivity, MinDamping, MinDecay
 
 PLANT_FACTORS = ("kp", "ki", "inductance", "eddy_lag")
@@ -109,13 +109,23 @@ class TuningSpec:
         return dataclasses.replace(self, speeds_rpm=speeds_around(design_rpm, self.spread))
 
 
+def provenance_key(name: str) -> str:
+    """The controller file's key of a tuning variable, e.g. ``tilt.stage0.lead.center_hz`` ->
+    ``stages.tilt[0].center_hz``, ``tilt.p`` -> ``gains.tilt.p``."""
+    parts = name.split(".")
+    if len(parts) == 4 and parts[1].startswith("stage"):
+        return f"stages.{parts[0]}[{int(parts[1][5:])}].{parts[3]}"
+    if parts[0] == "derivative":
+        return name
+    return f"gains.{name}"
+
+
 def speeds_around(design_rpm: float, spread: float) -> tuple[float, ...]:
     """The design speed and the speeds ``spread`` (a fraction) either side of it [rpm]."""
     return tuple(sorted({design_rpm * (1 - spread), design_rpm, design_rpm * (1 + spread)}))
 
 
 def _variables(sec: Section, start: Controller, path: str) -> tuple[Variable, ...]:
-    from shfes_opt.tuning.result import provenance_key   # lazy: result imports this module
     names = start.parameter_names()
     values = dict(zip(names, start.pack()))
     out = []
@@ -224,7 +234,7 @@ def load_spec(path: str | Path, start: str | Path | None = None) -> TuningSpec:
         s.done()
     gs.done()
     if not any(isinstance(g, MaxSensitivity) for g in goals):
-        raise ModelError(path, "goals.max_sensitivity", None, "the objective needs the max_sensitivity goal")
+        raise InputError(path, "goals.max_sensitivity", None, "the objective needs the max_sensitivity goal")
     top.done()
     return TuningSpec(name=name, description=description, path=str(path), sha256=digest, start=start,
                       speeds_rpm=speeds_around(design, spread), spread=spread, plants=tuple(plants), variables=variables,

@@ -10,12 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
-from shfes_opt.evaluation.metrics import F_CAP_HZ, speed_metrics, sweep
-from shfes_opt.analysis.iso14839 import zone
-from shfes_opt.closedloop import ClosedLoop
+from shfes_opt.analysis.metrics import F_CAP_HZ, speed_metrics, sweep
+from shfes_opt.numerics.iso14839 import zone
+from shfes_opt.system.closedloop import ClosedLoop
 from shfes_opt.components.bearing import AXIS_NAMES
-from shfes_opt.model import RPM
-from shfes_opt.files import building_folder, png_bytes, require_finite, write_bytes_atomic, write_text_atomic
+from shfes_opt.units import RPM
+from shfes_opt.output.files import building_folder, png_bytes, require_finite, write_bytes_atomic, write_text_atomic
 
 CAMPBELL_F_MAX_HZ = 400.0
 FIGURE_DPI = 120
@@ -46,7 +46,7 @@ def run_sweep(cl: ClosedLoop, speeds_rpm: np.ndarray, out: Path) -> dict:
     """Sweep, write the folder, return the summary (also written as ``summary.json``).
 
     The folder is built under a temporary name beside ``out`` and swapped into place when every file is written
-    (:class:`shfes_opt.files.building_folder`): a sweep that fails or is killed leaves the previous folder whole.
+    (:class:`shfes_opt.output.files.building_folder`): a sweep that fails or is killed leaves the previous folder whole.
     """
     with building_folder(out) as tmp:
         return _write_sweep(cl, speeds_rpm, tmp)

@@ -27,7 +27,33 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from shfes_opt.analysis.poles import damping_ratios, sorted_poles
+from shfes_opt.numerics.poles import damping_ratios, sorted_poles
+
+
+@dataclass(frozen=True)
+class PeakResult:
+    """Peak of one diagonal sensitivity channel.
+
+    Parameters
+    ----------
+    channel : int
+        Index k of the diagonal entry S_kk.
+    peak_abs : float
+        max_w |S_kk(jw)| [-].
+    peak_db : float
+        20 log10(peak_abs) [dB].
+    w_peak_rad_per_s : float
+        Frequency of the peak [rad/s].
+    f_peak_hz : float
+        Frequency of the peak [Hz].
+    """
+
+    channel: int
+    peak_abs: float
+    peak_db: float
+    w_peak_rad_per_s: float
+    f_peak_hz: float
+
 
 #: Relative tolerance of the commutation ``S A = A S`` that admits a symmetry.
 SYMMETRY_RTOL = 1e-9
@@ -280,7 +306,6 @@ def diagonal_peaks(transfer: ModalTransfer, poles: np.ndarray, *, w_min: float, 
     With ``local`` each channel's entry is instead the list of its refined local maxima ``(w, |G_kk|)``
     (candidates that converged to one maximum, within 1e-4 in frequency, merged), largest first.
     """
-    from shfes_opt.analysis.freq import PeakResult
     w = np.geomspace(w_min, w_max, n)
     lam = poles[(poles.imag > 0)]
     zeta = damping_ratios(lam)

@@ -1,6 +1,6 @@
 """Pole conventions shared by the plant, the closed loop and every analysis: the sort order and the damping ratio.
 
-Pure numpy on eigenvalue arrays, so the lowest layers (:mod:`shfes_opt.plant`) can use it without importing
+Pure numpy on eigenvalue arrays, so the lowest layers (:mod:`shfes_opt.system.plant`) can use it without importing
 anything above them.
 """
 

@@ -32,8 +32,9 @@ from typing import Any
 
 import numpy as np
 
-from shfes_opt.analysis.poles import damping_ratios
-from shfes_opt.files import write_bytes_atomic
+from shfes_opt.numerics.poles import damping_ratios
+from shfes_opt.output.files import write_bytes_atomic
+from shfes_opt.units import to_rad_per_s
 from matplotlib.figure import Figure
 from numpy.typing import ArrayLike, NDArray
 
@@ -454,7 +455,7 @@ def campbell_sweep(
     speeds = np.asarray(speeds_rpm, dtype=float).ravel()
     lams, labels = [], []
     for rpm in speeds:
-        A = np.asarray(system_matrix(rpm * 2.0 * np.pi / 60.0), dtype=float)
+        A = np.asarray(system_matrix(to_rad_per_s(rpm)), dtype=float)
         lam, V = np.linalg.eig(A)
         order = np.lexsort((lam.real, lam.imag))
         lams.append(lam[order])

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shfes_opt.model import RPM
-from shfes_opt.plant import Plant
+from shfes_opt.units import RPM
+from shfes_opt.system.plant import Plant
 
 MARGINAL_RTOL = 1e-6
 

@@ -1,7 +1,7 @@
 """The pole-margin check: a controller must meet every floor at every speed of a range, swept densely.
 
 Floors: (1) no pole with Re >= 0, in the fitted model and with the exact (unfitted) eddy response
-(:mod:`shfes_opt.exact_eddy`, at every speed of the grid: a disagreement between the two is a shortfall of its
+(:mod:`shfes_opt.system.exact_eddy`, at every speed of the grid: a disagreement between the two is a shortfall of its
 own, since the verdict would then hang on the fit); (2) damping ratio of every pole below ``f_cap_hz`` at least
 ``min_damping``; (3) ISO 14839-3 sensitivity peak of every axis within ``zone``; (4) each amplifier's steady
 voltage and current amplitude under runout and imbalance at most ``(1 - headroom)`` of its limit.
@@ -13,13 +13,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shfes_opt.evaluation.metrics import F_CAP_HZ, speed_metrics
-from shfes_opt.analysis.iso14839 import zone as iso_zone
-from shfes_opt.analysis.iso14839 import zone_at_most, zone_limit
-from shfes_opt.closedloop import ClosedLoop
+from shfes_opt.analysis.metrics import F_CAP_HZ, speed_metrics
+from shfes_opt.numerics.iso14839 import zone as iso_zone
+from shfes_opt.numerics.iso14839 import zone_at_most, zone_limit
+from shfes_opt.system.closedloop import ClosedLoop
 from shfes_opt.components.bearing import AXIS_NAMES
 from shfes_opt.control.controller import CLAIMABLE_FLOORS
-from shfes_opt.symmetry import describe_mode
+from shfes_opt.system.symmetry import describe_mode
 
 
 @dataclass(frozen=True)

@@ -13,13 +13,16 @@ algebra rather than to a wrong answer.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
 
-from shfes_opt.analysis.modal import SYMMETRY_RTOL, SymmetryBasis, commutes
-from shfes_opt.closedloop import ClosedLoop
+from shfes_opt.numerics.modal import SYMMETRY_RTOL, SymmetryBasis, commutes
 from shfes_opt.components.bearing import AXIS_GROUPS
+
+if TYPE_CHECKING:                      # annotations only: closedloop imports this module
+    from shfes_opt.system.closedloop import ClosedLoop
 
 def _per_axis(sizes: list[int]) -> np.ndarray:
     """The quarter turn on five consecutive per-axis blocks of the given sizes (x and y blocks of equal size)."""

@@ -16,13 +16,15 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import casadi as ca
+import control
 import numpy as np
 
-from shfes_opt.analysis.poles import eigenvalues
+from shfes_opt.numerics.poles import eigenvalues
 from shfes_opt.components.amplifier import clip
 from shfes_opt.components.bearing import AXIS_NAMES
 from shfes_opt.control.controller import Controller, sensor_scaling
-from shfes_opt.plant import Plant
+from shfes_opt.system.plant import Plant
+from shfes_opt.system.symmetry import structural_basis
 
 CL_INPUTS = ("x", "omega", "theta", "runout", "f_imbalance", "d_in", "u_target")
 CL_OUTPUTS = ("xdot", "e", "v_cmd", "v_amp", "i_coil", "q_rotor", "q_bearing")
@@ -81,9 +83,8 @@ class ClosedLoop:
 
     @cached_property
     def symmetry(self):
-        """The quarter-turn :class:`~shfes_opt.analysis.modal.SymmetryBasis` of the state and its operator, or
+        """The quarter-turn :class:`~shfes_opt.numerics.modal.SymmetryBasis` of the state and its operator, or
         None when the structure has none (checked against each linearisation before use)."""
-        from shfes_opt.symmetry import structural_basis
         return structural_basis(self)
 
     @cached_property
@@ -118,7 +119,6 @@ class ClosedLoop:
     def state_space(self, omega_rad_per_s: float, theta: np.ndarray | None = None):
         """python-control ``StateSpace`` from [d_in (5), runout (5), f_imbalance (5), d_eddy (5)] to [e (5), v_cmd (5),
         v_amp (5), i_coil (5), q_rotor (5), q_bearing (5)] at one speed."""
-        import control
         lin = self.linearize(omega_rad_per_s, theta)
         c = np.vstack([lin.C[k] for k in LIN_OUTPUTS])
         d = np.vstack([lin.D[k] for k in LIN_OUTPUTS])

@@ -37,9 +37,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shfes_opt.analysis.modal import ModalForm, ModalTransfer
-from shfes_opt.analysis.poles import sorted_poles
-from shfes_opt.closedloop import LinearClosedLoop
+from shfes_opt.numerics.modal import ModalForm, ModalTransfer
+from shfes_opt.numerics.poles import sorted_poles
+from shfes_opt.system.closedloop import LinearClosedLoop
 from shfes_opt.components.bearing import AXIS_GROUPS
 from shfes_opt.components.eddy import EddyFit, model_response
 

@@ -63,7 +63,7 @@ def _pattern_regex(pattern: str) -> str:
     return out.replace(r"\*", r"[^.\[\]]+")
 
 
-# ---- the model file (models/*.toml, shfes_opt.model.load_model) -------------------------------------------------
+# ---- the model file (models/*.toml, shfes_opt.inputs.model.load_model) -------------------------------------------------
 MODEL_RANGES = RangeTable("model", {
     # rotor
     "rotor.mass_kg": (50.0, 2e5, "energy-storage flywheels run from tens of kg (UPS) to about 100 t (grid "

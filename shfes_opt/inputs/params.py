@@ -1,7 +1,7 @@
 """Reading and validating parameter files (TOML) into typed values with their sources.
 
 Every number in a model file is an entry ``key = { value = ..., source = "..." }`` whose source starts with
-one of the provenance kinds below. Bad input (in any input file) raises :class:`InputError` (alias ``ModelError``),
+one of the provenance kinds below. Bad input (in any input file) raises :class:`InputError`,
 whose message is one line naming the file, the key and the value, so that a CLI can print it and exit 2 without a
 traceback.
 """
@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from shfes_opt.ranges import RangeTable
+from shfes_opt.inputs.ranges import RangeTable
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -62,11 +62,6 @@ class InputError(ValueError):
         super().__init__(f"{name}: {reason_s}" if key == FILE_KEY else f"{name}: {key_s} = {shown}: {reason_s}")
 
 
-#: The name this error has had since the model file was the only input: the same class, so that every
-#: ``except ModelError`` and ``pytest.raises(ModelError)`` goes on working; new code may say InputError.
-ModelError = InputError
-
-
 @dataclass(frozen=True)
 class Provenance:
     """Where one number of a parameter file came from."""
@@ -99,14 +94,14 @@ class Section:
     record
         List that collects the :class:`Provenance` of every number read.
     ranges
-        The file kind's :class:`~shfes_opt.ranges.RangeTable`: every number read is checked against the range of
+        The file kind's :class:`~shfes_opt.inputs.ranges.RangeTable`: every number read is checked against the range of
         its dotted key (after the sign and type checks). None: no range checks.
     """
 
     def __init__(self, data: dict, path: str, file: str, record: list[Provenance],
                  ranges: RangeTable | None = None) -> None:
         if not isinstance(data, dict):
-            raise ModelError(file, path or FILE_KEY, data, "expected a table")
+            raise InputError(file, path or FILE_KEY, data, "expected a table")
         self._data = data
         self._path = path
         self._file = file
@@ -117,12 +112,12 @@ class Section:
     def _key(self, key: str) -> str:
         return f"{self._path}.{key}" if self._path else key
 
-    def error(self, key: str, value: Any, reason: str) -> ModelError:
-        return ModelError(self._file, self._key(key), value, reason)
+    def error(self, key: str, value: Any, reason: str) -> InputError:
+        return InputError(self._file, self._key(key), value, reason)
 
-    def table_error(self, reason: str) -> ModelError:
+    def table_error(self, reason: str) -> InputError:
         """An error about the table as a whole (e.g. fields that are inconsistent with each other)."""
-        return ModelError(self._file, FILE_KEY, None, f"[{self._path}] {reason}")
+        return InputError(self._file, FILE_KEY, None, f"[{self._path}] {reason}")
 
     def has(self, key: str) -> bool:
         return key in self._data
@@ -147,7 +142,7 @@ class Section:
     def item(self, data: Any, path: str) -> "Section":
         """A table inside an array of tables (``[[stages.tilt]]``), read with this file's ranges."""
         if not isinstance(data, dict):
-            raise ModelError(self._file, path, data, "expected a table")
+            raise InputError(self._file, path, data, "expected a table")
         return Section(data, path, self._file, self._record, self._ranges)
 
     def string(self, key: str, choices: tuple[str, ...] | None = None) -> str:
@@ -248,11 +243,11 @@ def read_toml(path: str | Path) -> tuple[dict, str]:
     try:
         data = tomllib.loads(blob.decode("utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ModelError(p, FILE_KEY, str(p), f"is not valid TOML: {exc}") from None
+        raise InputError(p, FILE_KEY, str(p), f"is not valid TOML: {exc}") from None
     except RecursionError:
-        raise ModelError(p, FILE_KEY, str(p), "is not valid TOML: nested too deeply") from None
+        raise InputError(p, FILE_KEY, str(p), "is not valid TOML: nested too deeply") from None
     except ValueError as exc:  # e.g. an integer of more than 4300 digits
-        raise ModelError(p, FILE_KEY, str(p), f"is not valid TOML: {exc}") from None
+        raise InputError(p, FILE_KEY, str(p), f"is not valid TOML: {exc}") from None
     return data, hashlib.sha256(blob).hexdigest()
 
 
@@ -268,16 +263,16 @@ def read_input_file(path: str | Path, limit: int = MAX_FILE_BYTES) -> bytes:
     try:
         st = os.stat(p)
         if not stat.S_ISREG(st.st_mode):
-            raise ModelError(p, FILE_KEY, str(p), "is not a regular file (a FIFO, device or folder is refused)")
+            raise InputError(p, FILE_KEY, str(p), "is not a regular file (a FIFO, device or folder is refused)")
         if st.st_size > limit:
-            raise ModelError(p, FILE_KEY, str(p), f"is {st.st_size} bytes, more than the {limit} a parameter "
+            raise InputError(p, FILE_KEY, str(p), f"is {st.st_size} bytes, more than the {limit} a parameter "
                                                   "file may have")
         with open(p, "rb") as fh:
             blob = fh.read(limit + 1)
     except OSError as exc:
-        raise ModelError(p, FILE_KEY, str(p), f"cannot be read: {exc.strerror or exc}") from None
+        raise InputError(p, FILE_KEY, str(p), f"cannot be read: {exc.strerror or exc}") from None
     if len(blob) > limit:
-        raise ModelError(p, FILE_KEY, str(p), f"more than the {limit} bytes a parameter file may have")
+        raise InputError(p, FILE_KEY, str(p), f"more than the {limit} bytes a parameter file may have")
     return blob
 
 

@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -44,9 +43,10 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.linalg import blas, lapack
 from scipy.optimize import minimize_scalar
 
-from shfes_opt.analysis import iso14839
-from shfes_opt.analysis.margins import Margins, loop_margins
-from shfes_opt.analysis.poles import damping_ratios
+from shfes_opt.numerics import iso14839
+from shfes_opt.numerics.margins import Margins, loop_margins
+from shfes_opt.numerics.modal import PeakResult
+from shfes_opt.numerics.poles import damping_ratios
 
 __all__ = [
     "FrequencyEvaluator",
@@ -335,29 +335,6 @@ def freqresp(
 # --------------------------------------------------------------------------------------------
 # Sensitivity peaks
 # --------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class PeakResult:
-    """Peak of one diagonal sensitivity channel.
-
-    Parameters
-    ----------
-    channel : int
-        Index k of the diagonal entry S_kk.
-    peak_abs : float
-        max_w |S_kk(jw)| [-].
-    peak_db : float
-        20 log10(peak_abs) [dB].
-    w_peak_rad_per_s : float
-        Frequency of the peak [rad/s].
-    f_peak_hz : float
-        Frequency of the peak [Hz].
-    """
-
-    channel: int
-    peak_abs: float
-    peak_db: float
-    w_peak_rad_per_s: float
-    f_peak_hz: float
 
     @property
     def zone(self) -> str:

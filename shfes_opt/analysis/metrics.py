@@ -18,17 +18,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shfes_opt.analysis.campbell import CampbellSweep, campbell_sweep
-from shfes_opt.analysis.freq import Margins, PeakResult, loop_margins
-from shfes_opt.analysis.iso14839 import zone
-from shfes_opt.analysis.modal import ModalForm, diagonal_peaks, modal_form
-from shfes_opt.analysis.poles import damping_ratios
-from shfes_opt.closedloop import LIN_OUTPUTS, ClosedLoop, LinearClosedLoop
+from shfes_opt.numerics.campbell import CampbellSweep, campbell_sweep
+from shfes_opt.numerics.freq import Margins, PeakResult, loop_margins
+from shfes_opt.numerics.iso14839 import zone
+from shfes_opt.numerics.modal import ModalForm, diagonal_peaks, modal_form
+from shfes_opt.numerics.poles import damping_ratios
+from shfes_opt.system.symmetry import closed_loop_basis
+from shfes_opt.system.closedloop import LIN_OUTPUTS, ClosedLoop, LinearClosedLoop
 from shfes_opt.components.bearing import AXIS_NAMES
 from shfes_opt.components.rotor import imbalance_phasor
-from shfes_opt.exact_eddy import ExactEddyResult
-from shfes_opt.exact_eddy import verify as verify_exact
-from shfes_opt.model import RPM, ModelParams
+from shfes_opt.system.exact_eddy import ExactEddyResult
+from shfes_opt.system.exact_eddy import verify as verify_exact
+from shfes_opt.inputs.model import ModelParams
+from shfes_opt.units import RPM
+from shfes_opt.units import to_rad_per_s
 
 F_CAP_HZ = 1000.0
 SENS_BAND_HZ = (0.1, 5000.0)
@@ -66,7 +69,7 @@ def harmonic_amplitudes(cl: ClosedLoop, lin: LinearClosedLoop, form: ModalForm |
     """Steady amplitude bound of the linear closed loop under the model's runout and imbalance at ``lin``'s speed.
 
     Each of :func:`harmonic_sources` solved as a phasor (as the generic
-    :func:`shfes_opt.analysis.freq.harmonic_response` does for one system), the magnitudes summed. With ``form``
+    :func:`shfes_opt.numerics.freq.harmonic_response` does for one system), the magnitudes summed. With ``form``
     (the loop's modal form) the transfer is a modal sum; without it, a dense solve per source (transfer first,
     then the phasor: the order the committed results were computed in).
     """
@@ -203,7 +206,7 @@ class SpeedMetrics:
     """The quantities the check and the sweep judge at one speed.
 
     ``peaks`` and ``harmonic`` are None when the fitted loop is unstable there (no steady state, no finite
-    peak); ``exact`` is the exact-eddy verdict (:mod:`shfes_opt.exact_eddy`), None when not asked for.
+    peak); ``exact`` is the exact-eddy verdict (:mod:`shfes_opt.system.exact_eddy`), None when not asked for.
     """
 
     speed_rpm: float
@@ -218,7 +221,6 @@ class SpeedMetrics:
 
 def modal_form_of(cl: ClosedLoop, lin: LinearClosedLoop) -> ModalForm:
     """The loop's modal form at one linearisation, split by its rotation symmetry where that holds."""
-    from shfes_opt.symmetry import closed_loop_basis
     return modal_form(lin.A, closed_loop_basis(cl, lin.A))
 
 
@@ -278,7 +280,7 @@ def sweep(cl: ClosedLoop, speeds_rpm: np.ndarray, theta: np.ndarray | None = Non
     ``lins`` maps speed [rpm] to a linearisation already made (the sweep folder reuses the per-speed table's).
     """
     lins = lins or {}
-    by_omega = {float(rpm) * 2.0 * np.pi / 60.0: lin.A for rpm, lin in lins.items()}
+    by_omega = {to_rad_per_s(float(rpm)): lin.A for rpm, lin in lins.items()}
 
     def system_matrix(w: float) -> np.ndarray:
         return by_omega[w] if w in by_omega else cl.system_matrix(w, theta)

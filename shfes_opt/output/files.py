@@ -1,16 +1,58 @@
-"""Atomic writing of result files and folders: a file is whole or absent, never half-written; a result folder is
-the previous one or the new one, never a mixture, and has one writer at a time. Also the names of files inside
-files (scenarios, claims, result records): relative to the project root."""
+"""Result files, written one way: a file is whole or absent, never half-written; a result folder is the previous
+one or the new one, never a mixture, and has one writer at a time; NaN and infinity are never written.
+
+- :func:`json_bytes`, :func:`csv_bytes`, :func:`png_bytes`: the one JSON encoder (numpy numbers and arrays as
+  JSON numbers and lists, NaN refused), CSV from rows, PNG from a matplotlib figure;
+- :func:`save_folder`: a result object's files (name -> bytes) written as a folder under the folder's lock
+  (:class:`locked_out_folder`) and swapped in whole (:class:`building_folder`).
+"""
 
 from __future__ import annotations
 
 import csv
+import ctypes
 import json
 import math
 import os
+import shutil
+import sys
 import tempfile
 from io import BytesIO, StringIO
 from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+from filelock import FileLock, Timeout
+
+from shfes_opt.inputs.params import tomllib
+
+
+def _json_default(o: Any) -> Any:
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+def json_bytes(obj: Any, *, newline: bool = False) -> bytes:
+    """``obj`` as indented JSON (one space), numpy numbers and arrays included; NaN or infinity is refused
+    (:class:`NonFiniteOutput` naming the place)."""
+    require_finite(obj, "JSON")
+    return (json.dumps(obj, indent=1, default=_json_default, allow_nan=False) + ("\n" if newline else "")).encode()
+
+
+def csv_bytes(rows: Iterable[Mapping[str, Any]], fieldnames: list[str] | None = None) -> bytes:
+    """Rows (dicts) as CSV with a header; the columns are ``fieldnames`` or every key in order of appearance."""
+    rows = list(rows)
+    keys = fieldnames or list(dict.fromkeys(k for r in rows for k in r))
+    text = StringIO()
+    w = csv.DictWriter(text, fieldnames=keys)
+    w.writeheader()
+    w.writerows(rows)
+    return text.getvalue().encode()
 
 
 def png_bytes(fig, dpi: int) -> bytes:
@@ -45,24 +87,6 @@ def write_bytes_atomic(path: str | Path, blob: bytes) -> None:
         raise
 
 
-# ---- file names inside files: relative to the project root -------------------------------------------------------
-#: The project root (the folder holding ``shfes_opt/``, ``models/``, ``tuning/`` and ``results/``).
-PROJECT = Path(__file__).resolve().parents[1]
-
-
-def project_name(path: str | Path) -> str:
-    """How a file is named inside a file: relative to the project root when it lies inside it (so that two clones
-    record the same), else its absolute path."""
-    p = Path(path).resolve()
-    return p.relative_to(PROJECT).as_posix() if p.is_relative_to(PROJECT) else str(p)
-
-
-def project_file(name: str | Path) -> Path:
-    """The file a name inside a file means: absolute as given, else relative to the project root."""
-    p = Path(name)
-    return p if p.is_absolute() else PROJECT / p
-
-
 # ---- result folders: built whole beside the target, swapped into place, one writer at a time ---------------------
 class OutFolderError(ValueError):
     """A result folder that cannot be written (one line: the path and why); exit status 2 at the command line."""
@@ -92,6 +116,10 @@ def check_out_folder(target: str | Path) -> Path:
     return t
 
 
+#: The result folders this process holds the lock of, and how many times (a lock is taken once per process).
+_HELD: dict[str, int] = {}
+
+
 class locked_out_folder:
     """Context manager: check ``target`` (:func:`check_out_folder`), create its parent and hold an exclusive lock
     (``.NAME.lock`` beside it) for the whole run, so that a second writer into the same folder is refused at once
@@ -100,9 +128,12 @@ class locked_out_folder:
     def __init__(self, target: str | Path) -> None:
         self.target = check_out_folder(target)
         self._lock = None
+        self._key = str(self.target.absolute())
 
     def __enter__(self) -> Path:
-        from filelock import FileLock, Timeout
+        if self._key in _HELD:              # this process holds it already (a command around a result's save)
+            _HELD[self._key] += 1
+            return self.target
         try:
             self.target.parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -118,10 +149,15 @@ class locked_out_folder:
             raise OutFolderError(f"--out = {self.target}: cannot lock {_lock_path(self.target)}: "
                                  f"{exc.strerror or exc}") from None
         self._lock = lock
+        _HELD[self._key] = 1
         _remove_leftovers(self.target)
         return self.target
 
     def __exit__(self, *exc) -> None:
+        if self._lock is None:
+            _HELD[self._key] -= 1
+            return
+        del _HELD[self._key]
         if self._lock is not None:
             # the lock file goes while it is still held (filelock re-checks the inode after locking, so a peer
             # that opened the old file retries on a new one): nothing of the run is left beside the folder
@@ -138,15 +174,12 @@ _TMP_TAG = ".tmp-"
 
 def _remove_leftovers(target: Path) -> None:
     """Temporary folders of an earlier run into ``target`` that was killed (only called under the lock)."""
-    import shutil
     for p in target.parent.glob(f".{target.name}{_TMP_TAG}*"):
         shutil.rmtree(p, ignore_errors=True)
 
 
 def _exchange(a: Path, b: Path) -> bool:
     """Swap two existing paths atomically (Linux renameat2 RENAME_EXCHANGE); False where unsupported."""
-    import ctypes
-    import sys
     if not sys.platform.startswith("linux"):
         return False
     try:
@@ -179,7 +212,6 @@ class building_folder:
         return self.tmp
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        import shutil
         tmp, target = self.tmp, self.target
         if exc_type is not None:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -233,6 +265,14 @@ def write_folder(target: str | Path, files: dict[str, bytes]) -> None:
             (tmp / name).write_bytes(blob)
 
 
+def save_folder(target: str | Path, files: dict[str, bytes]) -> Path:
+    """Write a result object's ``files`` as the folder ``target``: under its lock (:class:`locked_out_folder`,
+    a no-op where this process holds it), whole or not at all (:func:`write_folder`). Returns the folder."""
+    with locked_out_folder(target) as out:
+        write_folder(out, files)
+    return Path(out)
+
+
 class NonFiniteOutput(ArithmeticError):
     """A result holds NaN or infinity: an evaluation failed somewhere; it is never written or printed."""
 
@@ -240,7 +280,6 @@ class NonFiniteOutput(ArithmeticError):
 def first_nonfinite(obj, where: str = "") -> str | None:
     """The dotted place of the first NaN or infinity in a JSON-like result (dicts, lists, numbers, numpy arrays),
     or None when every number is finite."""
-    import numpy as np
     if isinstance(obj, dict):
         for k, v in obj.items():
             hit = first_nonfinite(v, f"{where}.{k}" if where else str(k))
@@ -276,7 +315,6 @@ def require_finite_file(name: str, blob: bytes) -> None:
         json.loads(blob, parse_constant=bad)
         return
     if name.endswith(".toml"):
-        from shfes_opt.params import tomllib
         hit = first_nonfinite(tomllib.loads(blob.decode()))
     elif name.endswith(".csv"):
         hit = next((f"row {r + 1}, column {c + 1}" for r, row in enumerate(csv.reader(StringIO(blob.decode())))

@@ -1,6 +1,6 @@
 """Loop-at-a-time stability margins of one channel of a closed loop, from its sensitivity S_kk(jw).
 
-Plain numpy on sampled frequency responses (as :mod:`shfes_opt.analysis.freq`, which re-exports
+Plain numpy on sampled frequency responses (as :mod:`shfes_opt.numerics.freq`, which re-exports
 :class:`Margins` and :func:`loop_margins`); frequencies are angular [rad/s].
 """
 

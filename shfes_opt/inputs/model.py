@@ -3,7 +3,7 @@
 A model file holds every plant number as ``key = { value = ..., source = "kind: ..." }`` with ``kind`` one of
 ``paper`` (a table or section of the paper), ``derived`` (with the formula), ``fitted`` (from what) or
 ``assumed`` (with the reason). Speeds are in rpm in the file and in rad/s inside. Unknown keys, missing keys,
-NaN, wrong types and non-physical values are refused with a :class:`~shfes_opt.params.ModelError`.
+NaN, wrong types and non-physical values are refused with a :class:`~shfes_opt.inputs.params.InputError`.
 """
 
 from __future__ import annotations
@@ -24,14 +24,10 @@ from shfes_opt.components.housing import MEMBER_GROUPS, HousingParams
 from shfes_opt.components.housing_modes import HousingTargets
 from shfes_opt.components.rotor import RotorParams
 from shfes_opt.components.sensor import RunoutParams, SensorParams
-from shfes_opt.files import PROJECT, project_name
-from shfes_opt.params import ModelError, Provenance, Section, open_parameter_file
-from shfes_opt.ranges import MODEL_RANGES
-
-RPM = 2.0 * np.pi / 60.0  #: rad/s per rpm
-
-#: The default plant description shipped with the project.
-DEFAULT_MODEL = PROJECT / "models" / "shfes-100kwh.toml"
+from shfes_opt.inputs.data import DEFAULT_MODEL, record_name
+from shfes_opt.inputs.params import InputError, Provenance, Section, open_parameter_file
+from shfes_opt.inputs.ranges import MODEL_RANGES
+from shfes_opt.units import RPM
 
 HOUSING_OPTIONS = ("flexible", "full", "rigid")
 EDDY_OPTIONS = ("fitted", "none")
@@ -137,12 +133,12 @@ class ModelParams:
             return obj
         out = conv(self)
         out["provenance"] = [dataclasses.asdict(p) for p in self.provenance]
-        out["path"] = project_name(self.path)
+        out["path"] = record_name(self.path)
         return out
 
     def save_resolved(self, path: str | Path) -> None:
         """Write :meth:`resolved` as JSON (atomically)."""
-        from shfes_opt.files import write_text_atomic
+        from shfes_opt.output.files import write_text_atomic
         write_text_atomic(path, json.dumps(self.resolved(), indent=2, default=float))
 
 
@@ -188,7 +184,7 @@ SECTION_GYRATION_MAX_M = 1.0
 def _cross_checks(r: Section, b: Section, fit: Section, eddy_sec: Section, h: Section, a: Section,
                   rotor: RotorParams, bearing: BearingParams, housing: HousingParams, cutoff: float,
                   amplifier: AmplifierParams) -> None:
-    """Relations between fields that physics demands (each a one-line ModelError naming the key and value)."""
+    """Relations between fields that physics demands (each a one-line InputError naming the key and value)."""
     ip, it, m = rotor.polar_inertia_kg_m2, rotor.transverse_inertia_kg_m2, rotor.mass_kg
     if ip > 2.0 * it:
         raise r.error("polar_inertia_kg_m2", ip, f"must be <= 2 x transverse_inertia_kg_m2 = {2 * it:g} (a rigid "
@@ -281,7 +277,7 @@ def _read_bearing(top: Section) -> tuple[BearingParams, Section, Section, Sectio
             eddy[g] = EddyParams(kind=kind, datum_frequency_hz=e.number("datum_frequency_hz", positive=True),
                                  datum_magnitude=e.number("datum_magnitude", positive=True, hi=1.0),
                                  datum_phase_deg=e.number("datum_phase_deg", lo=-89.0, hi=0.0), **fit_settings)
-        except ModelError:
+        except InputError:
             raise
         except (ValueError, ArithmeticError) as exc:    # ArithmeticError: a datum the model cannot reach
             raise e.table_error(f"the datum cannot be met by the {kind} model: {exc}") from None
