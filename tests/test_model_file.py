@@ -100,20 +100,23 @@ def test_cli_bad_model_subprocess_no_traceback(tmp_path):
 
 
 def test_readme_lists_every_assumption(model):
-    """Every assumed number of the default model, of the controller files, of the tuning specifications and of
-    the simulation scenarios under tuning/ is in the README's tables."""
+    """Every assumed number of the default model, of the controller files and of the tuning specifications under
+    tuning/ is in the tables of docs/assumptions.md (the README's "Assumed values", moved there), and every assumed
+    number of the simulation scenarios under tuning/ is in the scenario table of docs/simulation.md."""
     from shfes_opt.control.controller import load_controller
     from shfes_opt.inputs.params import read_toml
     from shfes_opt.sim.scenario import load_scenario
     from shfes_opt.tuning.spec import load_spec
     root = DEFAULT_MODEL.parent.parent
-    readme = (root / "README.md").read_text()
-    keys = [p.key for p in model.assumptions()]
+    docs = Path(__file__).resolve().parent.parent / "docs"
+    tables = {name: (docs / name).read_text() for name in ("assumptions.md", "simulation.md")}
+    keys = [("assumptions.md", p.key) for p in model.assumptions()]
     for f in sorted((root / "tuning").glob("*.toml")):
         data = read_toml(f)[0]
         load = load_spec if "spec" in data else load_scenario if "scenario" in data else load_controller
-        keys += [p.key for p in load(f).provenance if p.kind == "assumed"]
-    missing = [k for k in keys if f"`{k}`" not in readme]
+        doc = "simulation.md" if load is load_scenario else "assumptions.md"
+        keys += [(doc, p.key) for p in load(f).provenance if p.kind == "assumed"]
+    missing = [(doc, k) for doc, k in keys if f"`{k}`" not in tables[doc]]
     assert not missing, missing
 
 
