@@ -17,6 +17,16 @@ def _f(plant, x, v=None, r=None, fi=None, w=0.0):
     return {k: np.array(val, dtype=float).ravel() for k, val in out.items()}
 
 
+def test_axis_groups_follow_table_2(model, plant):
+    """The one list of groups, in Table 2's order, and the per-axis coefficients it maps to the axes
+    [theta_x, theta_y, x, y, z]: Table 2's K_p and K_i (tilt, tilt, radial, radial, axial)."""
+    from shfes_opt.components.bearing import AXIS_GROUPS, GROUPS
+    assert GROUPS == ("tilt", "radial", "axial") and set(AXIS_GROUPS) == set(GROUPS)
+    assert tuple(plant.eddy_fits) == GROUPS
+    np.testing.assert_array_equal(model.bearing.kp(), [-2.737e6, -2.737e6, -1.858e6, -1.858e6, -2.599e7])
+    np.testing.assert_array_equal(model.bearing.ki(), [546.0, 546.0, 320.0, 320.0, 3714.0])
+
+
 def test_linearisation_matches_central_differences(plant):
     """A, B of CasADi's Jacobians against central differences of the nonlinear function (unsaturated)."""
     w = 5000 * RPM

@@ -23,6 +23,9 @@ from shfes_opt.components.validation import require
 #: the actuator group of each.
 AXIS_NAMES = ("theta_x", "theta_y", "x", "y", "z")
 AXIS_GROUPS = ("tilt", "tilt", "radial", "radial", "axial")
+#: The three actuator groups, each once, in the axes' order (Table 2's): the keys of every per-group table (gains,
+#: stages, eddy models, amplifier channels, tuning goals).
+GROUPS = tuple(dict.fromkeys(AXIS_GROUPS))
 
 
 @dataclass(frozen=True)
@@ -56,14 +59,16 @@ class BearingParams:
 
     def kp(self) -> np.ndarray:
         """K_p per axis [N m/rad x2, N/m x3]."""
-        return np.array([self.kp_tilt_n_m_per_rad] * 2 + [self.kp_radial_n_per_m] * 2 + [self.kp_axial_n_per_m])
+        kp = {"tilt": self.kp_tilt_n_m_per_rad, "radial": self.kp_radial_n_per_m, "axial": self.kp_axial_n_per_m}
+        return np.array([kp[g] for g in AXIS_GROUPS])
 
     def ki(self) -> np.ndarray:
         """K_i per axis [N m/A x2, N/A x3]."""
-        return np.array([self.ki_tilt_n_m_per_a] * 2 + [self.ki_radial_n_per_a] * 2 + [self.ki_axial_n_per_a])
+        ki = {"tilt": self.ki_tilt_n_m_per_a, "radial": self.ki_radial_n_per_a, "axial": self.ki_axial_n_per_a}
+        return np.array([ki[g] for g in AXIS_GROUPS])
 
     def eddy(self, group: str) -> EddyParams:
-        """Eddy model of an axis group ("tilt", "radial" or "axial")."""
+        """Eddy model of an axis group (one of :data:`GROUPS`)."""
         return {"tilt": self.eddy_tilt, "radial": self.eddy_radial, "axial": self.eddy_axial}[group]
 
 

@@ -15,6 +15,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from shfes_opt.components.bearing import AXIS_GROUPS
+
 TWO_PI = 2.0 * np.pi
 
 
@@ -261,9 +263,10 @@ def pd_matrices(tilt: PDGains, radial: PDGains, axial: PDGains, cross: CrossGain
     sym = any(isinstance(v, (ca.SX, ca.MX)) for g in (tilt, radial, axial, cross) for v in (g.p, g.d))
     z = ca.SX.zeros(5, 5) if sym else np.zeros((5, 5))
     p, d = (ca.SX(z) if sym else z.copy()), (ca.SX(z) if sym else z.copy())
-    for k, g in ((0, tilt), (1, tilt), (2, radial), (3, radial), (4, axial)):
-        p[k, k] = g.p
-        d[k, k] = g.d
+    by_group = {"tilt": tilt, "radial": radial, "axial": axial}
+    for k, g in enumerate(AXIS_GROUPS):
+        p[k, k] = by_group[g].p
+        d[k, k] = by_group[g].d
     p[0, 1], p[1, 0] = cross.p, -cross.p
     d[0, 1], d[1, 0] = -cross.d, cross.d
     return p, d

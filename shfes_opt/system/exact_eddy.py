@@ -40,7 +40,7 @@ import numpy as np
 from shfes_opt.numerics.modal import ModalForm, ModalTransfer
 from shfes_opt.numerics.poles import sorted_poles
 from shfes_opt.system.closedloop import LinearClosedLoop
-from shfes_opt.components.bearing import AXIS_GROUPS
+from shfes_opt.components.bearing import AXIS_GROUPS, GROUPS
 from shfes_opt.components.eddy import EddyFit, model_response
 
 #: Phase step [rad] between neighbouring samples of chi below which the count trusts the principal value.
@@ -56,10 +56,9 @@ class EddyDifference:
     """dF(s) = F(s) - F_fit(s) per axis, from the fits' pole-residue data and the exact model's parameters."""
 
     def __init__(self, fits: dict[str, EddyFit]):
-        self._groups = sorted(fits)
-        self._axis = np.array([self._groups.index(g) for g in AXIS_GROUPS])
+        self._axis = np.array([GROUPS.index(g) for g in AXIS_GROUPS])
         self._data = []
-        for g in self._groups:
+        for g in GROUPS:
             fit = fits[g]
             if fit.order:
                 lam, v = np.linalg.eig(fit.A)

@@ -38,7 +38,7 @@ from shfes_opt.numerics.poles import eigenvalues
 from shfes_opt.components import amplifier as amp
 from shfes_opt.components import housing as hsg
 from shfes_opt.components import housing_modes
-from shfes_opt.components.bearing import AXIS_GROUPS, bearing_force, eddy_state_space
+from shfes_opt.components.bearing import AXIS_GROUPS, GROUPS, bearing_force, eddy_state_space
 from shfes_opt.components.eddy import EddyFit, fit_eddy
 from shfes_opt.components.sensor import sensor_lag, sensor_reading
 from shfes_opt.components.stator import stator_coordinates
@@ -150,9 +150,8 @@ def build_plant(model: ModelParams) -> Plant:
     stator = stator_coordinates(housing_model, opts.housing, model.housing_reduction_cutoff_hz)
     n_h = stator.n
 
-    groups = sorted(set(AXIS_GROUPS))
     fits = {g: fit_eddy(bearing.eddy(g) if opts.eddy == "fitted" else replace(bearing.eddy(g), kind="none"))
-            for g in groups}
+            for g in GROUPS}
     e_a, e_b, e_c, e_d = eddy_state_space([fits[g] for g in AXIS_GROUPS])
     n_e = e_a.shape[0]
     n_i = 5 if opts.amplifier == "coil" else 0

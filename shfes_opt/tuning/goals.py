@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from shfes_opt.analysis.metrics import harmonic_sources
+from shfes_opt.components.bearing import AXIS_GROUPS, GROUPS
 from shfes_opt.numerics.modal import ModalForm, diagonal_peaks
 from shfes_opt.numerics.poles import damping_ratios
 from shfes_opt.system.closedloop import ClosedLoop, LinearClosedLoop
@@ -28,8 +29,9 @@ from shfes_opt.tuning.derivatives import SparseDerivative, block_solve, eigen_de
 
 #: Poles damped more than this are the eddy fit's stand-ins for its branch cut or plain real modes: no floor.
 CUT_DAMPING = 0.9
-#: Representative axes of the three groups (theta_y, y mirror theta_x, x by the quarter-turn symmetry).
-GROUP_AXES = {"tilt": 0, "radial": 2, "axial": 4}
+#: Representative axes of the three groups, each group's first (theta_y, y mirror theta_x, x by the quarter-turn
+#: symmetry).
+GROUP_AXES = {g: AXIS_GROUPS.index(g) for g in GROUPS}
 
 
 @dataclass
