@@ -40,6 +40,20 @@ def test_mimo_stable_at_5000_and_standstill(cl_mimo):
     assert _max_re(cl_mimo, W5000) < -0.1
 
 
+@pytest.mark.parametrize("which", ["cl_siso", "cl_mimo"])
+def test_no_closed_loop_pole_sits_on_the_branch_cut_damping(which, request):
+    """The cut between vibration and the eddy fit's branch-cut stand-ins lies in a gap of the loops' damping
+    ratios at every speed checked: the Pade dead time's pairs (sqrt(3)/2 = 0.866 alone, 0.866 to 0.875 in the
+    loop) and the housing and controller modes below, the fit's nearly real pairs above 0.97, nothing within
+    0.015 of the cut; so which side a pole falls on does not hang on rounding or on a small change of the loop."""
+    from shfes_opt.numerics.poles import BRANCH_CUT_DAMPING, damping_ratios
+    cl = request.getfixturevalue(which)
+    for rpm in (0.0, 2500.0, 5000.0):
+        zeta = damping_ratios(cl.linearize(rpm * RPM).poles())
+        assert not np.any(np.abs(zeta - BRANCH_CUT_DAMPING) < 0.015), (rpm, np.sort(zeta[np.abs(zeta - 0.9) < 0.05]))
+        assert np.sum((zeta > 0.85) & (zeta < 0.885)) >= 10     # the 5 channels' Pade pairs, moved by the loop
+
+
 def test_siso_loses_the_nutation(cl_siso, model):
     """With the 2x tilt notch the unstable pole at 5000 rpm is the nutation: a forward tilt whirl near
     w Ip/It (164.8 Hz), which the notch at 2w (166.7 Hz) strips of phase (the paper's Sec. 5.2 failure)."""
@@ -202,7 +216,7 @@ def test_sweep_matches_an_independent_closed_loop_and_writes_a_reproducible_fold
     from shfes_opt.numerics.poles import damping_ratios
     from shfes_opt.analysis.metrics import sweep
     from shfes_opt.control.controller import load_controller
-    from shfes_opt.analysis.sweep import run_sweep
+    from shfes_opt.workflows.analyze import sweep as sweep_loop
     # Both sides are exact linearisations of the same loop in different state coordinates, so they differ only
     # by eigenvalue rounding: measured at most 2.1e-10 relative to |lambda| here (0, 2500, 5000 rpm; worst at
     # the 40-90 rad/s modes), where the reference's companion-form blocks make ||A|| ~ 7e14 against ~ 2e11 for
@@ -222,7 +236,9 @@ def test_sweep_matches_an_independent_closed_loop_and_writes_a_reproducible_fold
         assert abs(r_got.real - r_ref.real) <= rtol * abs(r_ref)
         low_ref, low_got = np.abs(ref) < 2 * np.pi * 1000, np.abs(got) < 2 * np.pi * 1000
         assert abs(damping_ratios(got[low_got]).min() - damping_ratios(ref[low_ref]).min()) <= 2 * rtol
-    summary = run_sweep(cl_mimo, speeds, tmp_path)
+    result = sweep_loop(cl_mimo.controller, speeds, model=cl_mimo.plant.model, plant=cl_mimo.plant)
+    result.save(tmp_path)
+    summary = result.summary()
     names = {p.name for p in tmp_path.iterdir()}
     assert {"campbell.csv", "campbell.json", "campbell.png", "damping.png", "per_speed.csv", "summary.json",
             "model.resolved.json", "controller.toml"} <= names

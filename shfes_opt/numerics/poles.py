@@ -1,4 +1,5 @@
-"""Pole conventions shared by the plant, the closed loop and every analysis: the sort order and the damping ratio.
+"""Pole conventions shared by the plant, the closed loop and every analysis: the sort order, the damping ratio and
+the damping above which a pole is no vibration.
 
 Pure numpy on eigenvalue arrays, so the lowest layers (:mod:`shfes_opt.system.plant`) can use it without importing
 anything above them.
@@ -8,6 +9,14 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+#: Damping ratio [-] at and above which a pole is not a vibration mode. The fitted eddy-current model
+#: (:mod:`shfes_opt.components.eddy`) stands in for the fractional response's branch cut on the negative real
+#: axis with real poles (damping 1), which the loop's coupling splits into nearly real pairs (0.92 to 1 in the
+#: committed loops); no damping floor applies to them, and the exact-eddy verification has no counterpart for
+#: them. Everything that does vibrate lies below: the Pade dead time's pair at sqrt(3)/2 = 0.866 (fixed by its
+#: form, :class:`shfes_opt.control.blocks.Digital`), a Butterworth filter's 0.707, the rotor and housing modes.
+BRANCH_CUT_DAMPING = 0.9
 
 
 def sorted_poles(lam: ArrayLike) -> NDArray[np.complex128]:
@@ -35,3 +44,9 @@ def damping_ratios(lam: ArrayLike, at_origin: float = 0.0) -> NDArray[np.float64
     mag = np.abs(lam)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(mag > 0, -lam.real / mag, at_origin)
+
+
+def oscillatory(lam: ArrayLike) -> NDArray[np.bool_]:
+    """Whether each eigenvalue ``lam`` [1/s] is a vibration mode: damping ratio below :data:`BRANCH_CUT_DAMPING`
+    (a pole at the origin counts, with damping 0; unstable real poles, damping -1, count too)."""
+    return damping_ratios(lam) < BRANCH_CUT_DAMPING

@@ -24,11 +24,11 @@ equation. Near a simple fitted root lambda with residue c b^T of H (matrix deter
     s - lambda - b^T (I - dF(s) H'(s))^-1 dF(s) c = 0,       H' = H - c b^T / (s - lambda),
 
 started at lambda and solved to machine precision; a root that the eddy channel cannot see (c b^T = 0)
-is its own exact root. Roots damped more than :data:`REFINE_MAX_DAMPING` (0.9) are not refined: no floor
-binds there, and the nearly real ones are the fit's stand-ins for the fractional model's branch cut, which
-have no exact counterpart (Newton walks them onto the cut); the count above covers them all. The reported
-exact maximum real part is therefore over the isolated roots: the cut itself reaches the origin (the
-fractional response relaxes with a power-law tail, not an exponential).
+is its own exact root. Roots damped at least :data:`~shfes_opt.numerics.poles.BRANCH_CUT_DAMPING` (0.9) are
+not refined: no floor binds there, and the nearly real ones are the fit's stand-ins for the fractional model's
+branch cut, which have no exact counterpart (Newton walks them onto the cut); the count above covers them all.
+The reported exact maximum real part is therefore over the isolated roots: the cut itself reaches the origin
+(the fractional response relaxes with a power-law tail, not an exponential).
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shfes_opt.numerics.modal import ModalForm, ModalTransfer
-from shfes_opt.numerics.poles import sorted_poles
+from shfes_opt.numerics.poles import oscillatory, sorted_poles
 from shfes_opt.system.closedloop import LinearClosedLoop
 from shfes_opt.components.bearing import AXIS_GROUPS, GROUPS
 from shfes_opt.components.eddy import EddyFit, model_response
@@ -47,9 +47,6 @@ from shfes_opt.components.eddy import EddyFit, model_response
 MAX_PHASE_STEP = 0.5
 NEWTON_TOL = 1e-11
 NEWTON_MAX_IT = 15
-#: Roots damped more than this are not refined: no floor binds there, and the nearly real ones are the fit's
-#: stand-ins for the fractional model's branch cut (Newton walks them onto the cut).
-REFINE_MAX_DAMPING = 0.9
 
 
 class EddyDifference:
@@ -220,7 +217,7 @@ def verify(lin: LinearClosedLoop, form: ModalForm, fits: dict[str, EddyFit], spe
             count += mult * (int(np.sum(lam.real > 0)) - _winding(b, w_max, symmetric=not blk.paired))
             real = np.abs(lam.imag) <= 1e-9 * np.abs(lam)
             refine = visible & (np.abs(lam) <= 2 * np.pi * f_cap_hz) & (blk.paired | (lam.imag >= 0) | real)
-            cut = refine & (-lam.real > REFINE_MAX_DAMPING * np.abs(lam))   # near the branch cut, heavily damped
+            cut = refine & ~oscillatory(lam)          # near the branch cut, heavily damped (Newton walks them onto it)
             refine &= ~cut
             new = b.refine(np.flatnonzero(refine))
             n_unrefined += int(cut.sum() + np.isnan(new).sum())

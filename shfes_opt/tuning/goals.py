@@ -23,12 +23,10 @@ import numpy as np
 from shfes_opt.analysis.metrics import harmonic_sources
 from shfes_opt.components.bearing import AXIS_GROUPS, GROUPS
 from shfes_opt.numerics.modal import ModalForm, diagonal_peaks
-from shfes_opt.numerics.poles import damping_ratios
+from shfes_opt.numerics.poles import damping_ratios, oscillatory
 from shfes_opt.system.closedloop import ClosedLoop, LinearClosedLoop
 from shfes_opt.tuning.derivatives import SparseDerivative, block_solve, eigen_derivatives, transfer_derivative
 
-#: Poles damped more than this are the eddy fit's stand-ins for its branch cut or plain real modes: no floor.
-CUT_DAMPING = 0.9
 #: Representative axes of the three groups, each group's first (theta_y, y mirror theta_x, x by the quarter-turn
 #: symmetry).
 GROUP_AXES = {g: AXIS_GROUPS.index(g) for g in GROUPS}
@@ -127,7 +125,7 @@ class MinDamping(Goal):
         sel = (np.abs(lam) <= 2 * np.pi * self.f_max_hz) & (np.abs(lam) > 0)
         lam, dlam = lam[sel], dlam[sel]
         zeta, dzeta = _zeta_and_grad(lam, dlam)
-        osc = zeta < CUT_DAMPING
+        osc = oscillatory(lam)
         rigid = osc & (ev.rotor_share()[sel] > 0.5)
         out_v, out_g = [], []
         for mask, floor in ((osc, self.floor), (rigid, self.rigid_floor)):
@@ -139,7 +137,8 @@ class MinDamping(Goal):
 
 @dataclass(frozen=True)
 class MinDecay(Goal):
-    """Every pole (damping below 0.9, any frequency) decays at least at ``rate_per_s``: Re lambda <= -rate.
+    """Every pole (damping below :data:`~shfes_opt.numerics.poles.BRANCH_CUT_DAMPING`, any frequency) decays at
+    least at ``rate_per_s``: Re lambda <= -rate.
 
     This is the stability constraint with a margin; the eddy fit's real stand-ins for the fractional branch
     cut (damping 1) are left out, as the exact-eddy verification leaves them out.
@@ -153,7 +152,7 @@ class MinDecay(Goal):
 
     def evaluate(self, ev):
         lam, dlam = ev.poles()
-        osc = damping_ratios(lam) < CUT_DAMPING
+        osc = oscillatory(lam)
         v, g = _ks((self.rate_per_s + lam.real[osc]) / self.rate_per_s, dlam.real[osc] / self.rate_per_s, self.rho)
         return np.array([v]), g[None, :]
 
