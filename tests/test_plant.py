@@ -1,5 +1,5 @@
 """The assembled plant: CasADi linearisation against finite differences, component poles against closed forms,
-saturation, and the reduced housing against the full 144-DOF one."""
+saturation, the reduced housing against the full 144-DOF one, and the parts' kinetic energies against x^H M x."""
 
 from __future__ import annotations
 
@@ -106,9 +106,14 @@ def test_bearing_force_is_destabilising_and_reacts_on_stator(model, plant):
     assert out["f_bearing"][4] > 0
 
 
-def test_reduced_and_full_housing_agree_below_1khz(model, plant):
+@pytest.fixture(scope="module")
+def full(model):
+    """The plant with all 144 housing DOF (a build takes ~8 s: once for this module)."""
+    return build_plant(model.with_options(housing="full"))
+
+
+def test_reduced_and_full_housing_agree_below_1khz(plant, full):
     """Poles of the coupled open-loop plant below 1 kHz: reduced (modal + static correction) against 144 DOF."""
-    full = build_plant(model.with_options(housing="full"))
     assert full.layout.sizes()["housing_q"] == 144
     assert plant.layout.sizes()["housing_q"] < 144
     for w in (0.0, 5000 * RPM):
@@ -199,3 +204,66 @@ def test_stator_acceleration_solves_eq_7(model, plant, option):
     got = np.array(ca.evalf(st.acceleration(ca.DM(q), ca.DM(v), ca.DM(f)))).ravel()
     ref = np.linalg.solve(m, -(c @ v + k @ q + t.T @ f))
     np.testing.assert_allclose(got, ref, rtol=1e-7, atol=1e-9 * np.abs(ref).max())
+
+
+def _dense_modes(cl, rpm):
+    """Closed-loop poles, their eigenvectors (dense, independent of the modal form) and the linearisation."""
+    lin = cl.linearize(rpm * RPM)
+    lam, vec = np.linalg.eig(lin.A)
+    return lin, lam, vec
+
+
+def test_rotor_energy_share_weighs_the_housing_by_its_mass_matrix(full, plant, mimo):
+    """The rotor's share of a closed-loop mode's kinetic energy, as the tuner's rigid-body floor
+    (goals.ScenarioEval.rotor_share) and the check's mode names (symmetry.describe_mode) take it, against
+    x^H M x with M = diag(It, It, m, m, m) (Eq. 14) and the housing FE's own mass matrix, on dense eigenvectors
+    (5000 rpm, poles well apart from their neighbours, so that each eigenvector is unique). On the full 144-DOF
+    housing the physical DOF are not mass-normalised: weighing them by 1 (the rule the tuner had) puts up to
+    0.74 of the energy in the wrong part and calls housing modes (e.g. the 96 Hz axial one) rotor modes. On the
+    reduced housing (the default) the coordinates are mass-normalised modes and the two rules agree."""
+    from scipy.linalg import block_diag
+
+    from shfes_opt.analysis.metrics import modal_form_of
+    from shfes_opt.system.closedloop import build_closed_loop
+    from shfes_opt.system.symmetry import describe_mode
+    from shfes_opt.tuning.goals import ScenarioEval
+
+    for p in (full, plant):
+        cl = build_closed_loop(p, mimo)
+        lin, lam, vec = _dense_modes(cl, 5000.0)
+        lay = p.layout
+        rows = np.r_[np.arange(lay["rotor_q"].start, lay["rotor_q"].stop),
+                     np.arange(lay["housing_q"].start, lay["housing_q"].stop)]
+        h_mass = p.housing_model.M if p is full else p.housing_reduced.M_r
+        m = block_diag(p.model.rotor.mass_matrix(), h_mass)
+        q = vec[rows]
+        energy = np.real(np.einsum("ik,ij,jk->k", q.conj(), m, q))
+        e_rotor = np.real(np.einsum("ik,ij,jk->k", q[:5].conj(), m[:5, :5], q[:5]))
+        ref = e_rotor / energy
+        unit = e_rotor / (e_rotor + np.sum(np.abs(q[5:]) ** 2, axis=0))       # housing DOF weighed by 1
+
+        form = modal_form_of(cl, lin)
+        ev = ScenarioEval("5000", 5000.0, cl, lin, form, {}, 0)
+        got_lam, got = ev.pole_values(), ev.rotor_share()
+        gap = np.sort(np.abs(lam[None, :] - lam[:, None]), axis=1)[:, 1]
+        checked, wrong = 0, []
+        for z, share in zip(got_lam, got):
+            k = int(np.argmin(np.abs(lam - z)))
+            if gap[k] < 1e-6 * abs(z):
+                continue
+            checked += 1
+            assert share == pytest.approx(ref[k], abs=1e-9), z
+            if abs(z) < 2 * np.pi * 1000 and (unit[k] > 0.5) != (ref[k] > 0.5):
+                wrong.append(z)
+            if abs(z) < 2 * np.pi * 1000 and abs(z.imag) > 1e-9 * abs(z):
+                parts = {"tilt": m[0, 0] * np.sum(np.abs(q[:2, k]) ** 2), "radial": m[2, 2] *
+                         np.sum(np.abs(q[2:4, k]) ** 2), "axial": m[4, 4] * np.abs(q[4, k]) ** 2,
+                         "housing": energy[k] - e_rotor[k]}
+                assert describe_mode(cl, form, z)[0].split()[0] == max(parts, key=parts.get), z
+        assert checked > 100
+        if p is full:
+            assert np.max(np.abs(unit - ref)) > 0.5 and len(wrong) >= 5     # the old rule misjudges modes
+        else:
+            np.testing.assert_allclose(p.housing_reduced.M_r, np.eye(h_mass.shape[0]), rtol=0, atol=1e-12)
+            np.testing.assert_allclose(unit, ref, rtol=1e-12, atol=1e-15)
+            assert not wrong

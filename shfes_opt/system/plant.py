@@ -124,6 +124,48 @@ class Plant:
         return {"x": x, "p": p, "ode": res["xdot"]}
 
     @cached_property
+    def housing_mass(self) -> np.ndarray:
+        """Mass matrix of the housing coordinates ``housing_q`` [kg, kg m^2]: the FE mass matrix of all 144 DOF
+        (housing "full"), the reduced model's (the identity: its modes are mass-normalised, "flexible"), or
+        empty ("rigid")."""
+        n = self.layout.sizes()["housing_q"]
+        if not n:
+            return np.zeros((0, 0))
+        return self.housing_reduced.M_r if self.housing_reduced is not None else self.housing_model.M
+
+    def kinetic_energies(self, x: np.ndarray) -> dict[str, np.ndarray]:
+        """Each part's kinetic energy in the modes ``x`` (state vectors, one per column, led by this plant's
+        layout: a closed loop's modes will do), up to the modes' common factor ``|lambda|^2 / 2``.
+
+        A mode ``x e^{lambda t}`` moves every coordinate at ``lambda q``, so the parts' energies are
+        ``q^H M q`` with the rotor's M_f = diag(It, It, m, m, m) of Eq. (14) summed per axis group
+        ("tilt", "radial", "axial", :data:`~shfes_opt.components.bearing.AXIS_GROUPS`) and the housing's
+        :attr:`housing_mass` ("housing"; zero for a rigid housing); their ratios are the parts' shares of the
+        mode's kinetic energy.
+
+        Returns
+        -------
+        dict
+            Part name -> energies, shape ``x.shape[1:]`` [kg m^2 or kg times the coordinates' units squared].
+        """
+        x = np.asarray(x)
+        q = x[self.layout["rotor_q"]]
+        w = np.diag(self.model.rotor.mass_matrix())
+        out = {g: np.zeros(x.shape[1:]) for g in GROUPS}
+        for k, g in enumerate(AXIS_GROUPS):
+            out[g] = out[g] + w[k] * np.abs(q[k]) ** 2
+        h = x[self.layout["housing_q"]]
+        out["housing"] = np.real(np.sum(h.conj() * (self.housing_mass @ h), axis=0))
+        return out
+
+    def rotor_energy_share(self, x: np.ndarray) -> np.ndarray:
+        """The rotor's share [-] of the kinetic energy (rotor and housing) of each mode ``x`` (columns, as for
+        :meth:`kinetic_energies`); 1 for a rigid housing, 0 for a mode that moves neither."""
+        e = self.kinetic_energies(x)
+        rotor = sum(e[g] for g in GROUPS)
+        return rotor / np.maximum(rotor + e["housing"], 1e-300)
+
+    @cached_property
     def housing_modes(self) -> dict | None:
         """The stator's modes alone (bearing mass included, no magnetic coupling), as Table 4 [Hz]."""
         if self.housing_model is None:

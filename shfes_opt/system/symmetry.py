@@ -148,16 +148,7 @@ def describe_mode(cl: ClosedLoop, form, lam: complex) -> tuple[str, str]:
     frequency and the coordinate are given.
     """
     mu, v = form.mode(lam)
-    q = v[cl.plant.layout["rotor_q"]]
-    rotor = cl.plant.model.rotor
-    # kinetic-energy weights It |theta|^2 and m |x|^2 (the velocity is lam times q for every coordinate)
-    share = {"tilt": rotor.transverse_inertia_kg_m2 * np.sum(np.abs(q[:2]) ** 2),
-             "radial": rotor.mass_kg * np.sum(np.abs(q[2:4]) ** 2), "axial": rotor.mass_kg * np.abs(q[4]) ** 2}
-    hq = v[cl.plant.layout["housing_q"]]
-    if hq.size:
-        red = cl.plant.housing_reduced
-        mass = red.M_r if red is not None else cl.plant.housing_model.M
-        share["housing"] = float(np.real(hq.conj() @ mass @ hq))
+    share = {part: float(e) for part, e in cl.plant.kinetic_energies(v).items()}
     what = max(share, key=share.get)
     f = abs(lam.imag) / (2 * np.pi)
     if abs(lam.imag) <= 1e-9 * abs(lam):

@@ -51,28 +51,24 @@ class ScenarioEval:
             self._dlam = eigen_derivatives(self.form, self.d["A"], self.n_par)
         return self._dlam
 
+    def _kept(self) -> list[np.ndarray]:
+        """Per block, its physical poles once: the upper half plane of a real block, all of the j block."""
+        return [np.ones(blk.lam.size, bool) if blk.paired else blk.lam.imag >= 0 for blk in self.form.blocks]
+
+    def pole_values(self) -> np.ndarray:
+        """Every physical pole once [1/s], in the order of :meth:`poles` (without the derivatives)."""
+        return np.concatenate([blk.lam[keep] for blk, keep in zip(self.form.blocks, self._kept())])
+
     def poles(self) -> tuple[np.ndarray, np.ndarray]:
         """Every physical pole once (upper half plane for real blocks, all of the j block) and d lambda."""
-        lams, grads = [], []
-        for blk, dl in zip(self.form.blocks, self.dlam):
-            keep = np.ones(blk.lam.size, bool) if blk.paired else blk.lam.imag >= 0
-            lams.append(blk.lam[keep])
-            grads.append(dl[keep])
-        return np.concatenate(lams), np.concatenate(grads)
+        keep = self._kept()
+        return self.pole_values(), np.concatenate([dl[k] for dl, k in zip(self.dlam, keep)])
 
     def rotor_share(self) -> np.ndarray:
-        """Rotor's share of each pole's kinetic energy (rotor and housing), same order as :meth:`poles`."""
-        lay = self.cl.plant.layout
-        rotor = self.cl.plant.model.rotor
-        w = np.array([rotor.transverse_inertia_kg_m2] * 2 + [rotor.mass_kg] * 3)
-        out = []
-        for blk in self.form.blocks:
-            keep = np.ones(blk.lam.size, bool) if blk.paired else blk.lam.imag >= 0
-            v = np.asarray(blk.U @ blk.V[:, keep])
-            ke_r = (w[:, None] * np.abs(v[lay["rotor_q"]]) ** 2).sum(axis=0)
-            ke_h = (np.abs(v[lay["housing_q"]]) ** 2).sum(axis=0)     # mass-normalised modal coordinates
-            out.append(ke_r / np.maximum(ke_r + ke_h, 1e-300))
-        return np.concatenate(out)
+        """Rotor's share of each pole's kinetic energy (rotor and housing, with their mass matrices:
+        :meth:`~shfes_opt.system.plant.Plant.rotor_energy_share`), same order as :meth:`poles`."""
+        return np.concatenate([self.cl.plant.rotor_energy_share(np.asarray(blk.U @ blk.V[:, keep]))
+                               for blk, keep in zip(self.form.blocks, self._kept())])
 
 
 def _ks(values: np.ndarray, grads: np.ndarray, rho: float) -> tuple[float, np.ndarray]:
