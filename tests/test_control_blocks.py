@@ -107,3 +107,54 @@ def test_pd_matrices_cross_structure():
     assert p[0, 1] == 0.5 and p[1, 0] == -0.5                          # Eq. (22)
     assert d[0, 1] == -5.0 and d[1, 0] == 5.0                          # Eq. (23)
     assert np.count_nonzero(p) == 7 and np.count_nonzero(d) == 7
+
+
+def _warped(fs: float, warp):
+    """The sample rate scipy's bilinear map needs for the map s = c (1 - 1/z)/(1 + 1/z) with c = 2 fs (plain)
+    or c = w / tan(w / (2 fs)) (prewarped at w)."""
+    return fs if warp is None else warp / np.tan(warp / (2 * fs)) / 2
+
+
+@pytest.mark.parametrize("block, warp_hz", [
+    (Lead(max_phase_deg=40.0, center_hz=150.0), None), (Lag(zero_hz=2.0, pole_hz=0.5), None),
+    (DerivativeFilter(cutoff_hz=1500.0), None), (Lowpass(frequency_hz=700.0, zeta=0.6), 700.0),
+    (Notch(zeta=0.1, beta=1.3, frequency_hz=190.0, depth=0.37), 190.0),
+    (Notch(zeta=0.2, beta=1.0, frequency_hz=20.0, harmonic=2), 2 * 5000 / 60)])
+def test_discrete_form_is_tustin_against_scipy(block, warp_hz):
+    """Each stage's sampled form (what the simulator runs) against scipy.signal.bilinear of its transfer function:
+    plain Tustin for lead, lag and derivative filter; prewarped at the stage frequency (a tracking notch's
+    harmonic of the spin) for low-pass and notch stages, where the discrete response equals the continuous one
+    exactly; and everywhere the bilinear identity H_d(e^{j w T}) = H(j c tan(w T / 2))."""
+    from scipy.signal import bilinear as scipy_bilinear
+    fs, omega = 1e4, 5000 * 2 * np.pi / 60
+    b, a = block.discrete(fs, omega)
+    assert len(b) == len(a) == block.n_states + 1
+    warp = None if warp_hz is None else 2 * np.pi * warp_hz
+    num, den = block.tf(omega)
+    bz, az = scipy_bilinear(num, den, _warped(fs, warp))
+    np.testing.assert_allclose(b, np.asarray(bz) / az[0], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(a, np.asarray(az) / az[0], rtol=1e-12, atol=1e-15)
+    w = 2 * np.pi * np.array([1.0, 37.0, 190.0, 700.0, 3000.0])
+    zi = np.exp(-1j * w / fs)
+    hd = np.polyval(np.asarray(b)[::-1], zi) / np.polyval(np.asarray(a)[::-1], zi)
+    c = 2 * _warped(fs, warp)
+    np.testing.assert_allclose(hd, block.transfer(1j * c * np.tan(w / (2 * fs)), omega), rtol=1e-9, atol=1e-12)
+    if warp is not None:
+        hw = np.exp(-1j * warp / fs)
+        exact = np.polyval(np.asarray(b)[::-1], hw) / np.polyval(np.asarray(a)[::-1], hw)
+        assert abs(exact - block.transfer(np.array([1j * warp]), omega)[0]) < 1e-9
+
+
+def test_tracking_notch_discrete_form_follows_a_symbolic_speed():
+    """The simulator discretises a tracking notch with the speed symbolic: the CasADi coefficients evaluate to
+    the numeric ones at every speed, parked or tracking."""
+    n = Notch(zeta=0.2, beta=1.1, frequency_hz=20.0, harmonic=2, depth=0.8)
+    w = ca.SX.sym("w")
+    b, a = n.discrete(1e4, w)
+    f = ca.Function("f", [w], [ca.vertcat(*b), ca.vertcat(*a)])
+    for rpm in (0.0, 300.0, 5000.0):
+        omega = rpm * 2 * np.pi / 60
+        bn, an = n.discrete(1e4, omega)
+        got_b, got_a = (np.array(v, dtype=float).ravel() for v in f(omega))
+        np.testing.assert_allclose(got_b, bn, rtol=1e-14)
+        np.testing.assert_allclose(got_a, an, rtol=1e-14)

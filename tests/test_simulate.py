@@ -17,10 +17,11 @@ import casadi as ca
 from shfes_opt.system.closedloop import build_closed_loop
 from shfes_opt.cli.simulate import main as simulate_main
 from shfes_opt.components.bearing import AXIS_GROUPS
+from shfes_opt.control.blocks import bilinear
 from shfes_opt.control.controller import load_controller
 from shfes_opt.inputs.params import InputError
 from shfes_opt.sim.coil import coil_correction, coil_exact
-from shfes_opt.sim.discrete import bilinear, build_discrete
+from shfes_opt.sim.discrete import build_discrete
 from shfes_opt.sim.loop import LoopSettings, SampledLoop
 from shfes_opt.sim.modal_step import modal_step
 from shfes_opt.sim.reference import reference_run

@@ -1,10 +1,19 @@
 """Controller blocks of Eqs. (21)-(26): lead, lag, notch and low-pass stages, the PD law with tilt cross terms, and the
 digital implementation (sampling, zero-order hold, computation delay, DAC limit).
 
-Each block is a small frozen dataclass whose numeric fields are tuning variables. Its ``ode`` method returns
-CasADi expressions, so the fields may be numbers or CasADi symbols (an NLP differentiates through them);
-``transfer`` evaluates the block's transfer function with numpy for tests and plots. SISO stages use
-``x' = a(x, e)``, ``y = c(x, e)`` realisations with states scaled to the input's size.
+Each block is a small frozen dataclass whose numeric fields are tuning variables. Its transfer function is
+written once, as polynomial coefficients in s (``tf``; the fields may be numbers or CasADi symbols, so an NLP
+differentiates through them), from which come
+
+* ``transfer``: the response at complex frequencies, with numpy (tests, plots);
+* ``discrete``: the section coefficients the sampled-data simulator runs (:mod:`shfes_opt.sim.discrete`), by the
+  bilinear transform at the sample rate (:func:`bilinear`), prewarped where the stage says so (notches and
+  low-pass stages at their frequency, so that a notch's zero lies exactly on the harmonic it removes).
+
+The continuous realisation ``ode`` (``x' = a(x, e)``, ``y = c(x, e)``, states scaled to the input's size, as CasADi
+expressions) is the one other form: a state-space realisation is more than its transfer function (the state
+scaling sets the linear analysis' conditioning), so it stays written out, and a test checks that it realises
+``tf``.
 """
 
 from __future__ import annotations
@@ -28,8 +37,71 @@ def _sin(v: Any) -> Any:
     return ca.sin(v) if isinstance(v, (ca.SX, ca.MX)) else np.sin(v)
 
 
+def bilinear(num: list, den: list, fs: float, prewarp: Any = None) -> tuple[list, list]:
+    """Bilinear transform (Tustin, ``s = c (1 - z^-1)/(1 + z^-1)``) of a first- or second-order transfer function.
+
+    Parameters
+    ----------
+    num, den
+        Coefficients in s, highest power first (equal lengths, 2 or 3); numbers or CasADi expressions.
+    fs
+        Sample rate [Hz].
+    prewarp
+        Frequency [rad/s] where the discrete response equals the continuous one exactly
+        (``c = w / tan(w / (2 fs))``), or None (plain Tustin, ``c = 2 fs``).
+
+    Returns
+    -------
+    (b, a) with ``a[0] = 1``: H(z) = (b0 + b1 z^-1 + ...) / (1 + a1 z^-1 + ...).
+    """
+    if prewarp is None:
+        c = 2.0 * fs
+    else:
+        tan = ca.tan if isinstance(prewarp, (ca.SX, ca.MX)) else np.tan
+        c = prewarp / tan(prewarp / (2.0 * fs))
+    if len(num) == 2:
+        b = [num[0] * c + num[1], -num[0] * c + num[1]]
+        a = [den[0] * c + den[1], -den[0] * c + den[1]]
+    else:
+        c2 = c * c
+        b = [num[0] * c2 + num[1] * c + num[2], -2 * num[0] * c2 + 2 * num[2], num[0] * c2 - num[1] * c + num[2]]
+        a = [den[0] * c2 + den[1] * c + den[2], -2 * den[0] * c2 + 2 * den[2], den[0] * c2 - den[1] * c + den[2]]
+    return [bk / a[0] for bk in b], [1.0] + [ak / a[0] for ak in a[1:]]
+
+
+def _response(num: list, den: list, s: np.ndarray) -> np.ndarray:
+    """num(s) / den(s) at the complex frequencies ``s`` [rad/s]."""
+    s = np.asarray(s)
+    return np.polyval(num, s) / np.polyval(den, s)
+
+
+class _Stage:
+    """A SISO stage of the controller: its transfer function from :meth:`coefficients`, its one source."""
+
+    def coefficients(self, omega: Any) -> tuple[list, list, Any]:
+        """(numerator, denominator) in s, highest power first, and the prewarp frequency [rad/s] (None: plain
+        Tustin) at spin speed ``omega`` [rad/s]."""
+        raise NotImplementedError
+
+    def tf(self, omega: Any = 0.0) -> tuple[list, list]:
+        """(numerator, denominator) coefficients in s, highest power first, at spin speed ``omega`` [rad/s]."""
+        num, den, _ = self.coefficients(omega)
+        return num, den
+
+    def transfer(self, s: np.ndarray, omega: float = 0.0) -> np.ndarray:
+        """The transfer function at complex frequencies ``s`` [rad/s], spin speed ``omega`` [rad/s]."""
+        return _response(*self.tf(omega), s)
+
+    def discrete(self, fs: float, omega: Any = 0.0) -> tuple[list, list]:
+        """The stage sampled at ``fs`` [Hz]: (b, a) of :func:`bilinear`, prewarped where :meth:`coefficients`
+        says, at spin speed ``omega`` [rad/s] (a CasADi expression for a tracking notch: re-discretised as the
+        speed moves). ``len(b) - 1`` is ``n_states``."""
+        num, den, warp = self.coefficients(omega)
+        return bilinear(num, den, fs, warp)
+
+
 @dataclass(frozen=True)
-class Lead:
+class Lead(_Stage):
     """Lead stage (alpha T s + 1) / (T s + 1), Eq. (24).
 
     alpha = (1 + sin phi) / (1 - sin phi), T = 1 / (omega_c sqrt(alpha)); the phase peaks at ``phi`` at
@@ -52,17 +124,17 @@ class Lead:
         alpha = (1 + s) / (1 - s)
         return alpha, 1.0 / (TWO_PI * self.center_hz * _sqrt(alpha))
 
+    def coefficients(self, omega: Any) -> tuple[list, list, Any]:
+        alpha, t = self.alpha_t()
+        return [alpha * t, 1.0], [t, 1.0], None
+
     def ode(self, x: Any, e: Any, omega: Any) -> tuple[Any, Any]:
         alpha, t = self.alpha_t()
         return (e - x) / t, alpha * e + (1 - alpha) * x
 
-    def transfer(self, s: np.ndarray, omega: float = 0.0) -> np.ndarray:
-        alpha, t = self.alpha_t()
-        return (alpha * t * s + 1) / (t * s + 1)
-
 
 @dataclass(frozen=True)
-class Lag:
+class Lag(_Stage):
     """Lag stage (s + z) / (s + p), Eq. (26); DC gain z/p.
 
     Parameters
@@ -75,18 +147,18 @@ class Lag:
     pole_hz: Any
     n_states = 1
 
+    def coefficients(self, omega: Any) -> tuple[list, list, Any]:
+        z, p = TWO_PI * self.zero_hz, TWO_PI * self.pole_hz
+        return [1.0, z], [1.0, p], None
+
     def ode(self, x: Any, e: Any, omega: Any) -> tuple[Any, Any]:
         z, p = TWO_PI * self.zero_hz, TWO_PI * self.pole_hz
         # (s + z)/(s + p) = 1 + (z - p)/(s + p); state x = p/(s + p) e has the input's scale
         return p * (e - x), e + (z - p) / p * x
 
-    def transfer(self, s: np.ndarray, omega: float = 0.0) -> np.ndarray:
-        z, p = TWO_PI * self.zero_hz, TWO_PI * self.pole_hz
-        return (s + z) / (s + p)
-
 
 @dataclass(frozen=True)
-class Notch:
+class Notch(_Stage):
     """Notch stage (s^2 + w^2) / (s^2 + 2 zeta beta w s + (beta w)^2), Eq. (25).
 
     The notch frequency is ``w = 2 pi frequency_hz`` when ``harmonic == 0``; otherwise it tracks the spin,
@@ -138,15 +210,18 @@ class Notch:
         y = e + self.depth * ((w**2 - wp**2) / wp**2 * x1 - 2 * self.zeta * x2)
         return ca.vertcat(dx1, dx2), y
 
-    def transfer(self, s: np.ndarray, omega: float = 0.0) -> np.ndarray:
+    def coefficients(self, omega: Any) -> tuple[list, list, Any]:
+        """Eq. (25) blended with the identity, ``(1 - depth) den + depth (s^2 + w^2)`` over ``den``, prewarped
+        at the notch frequency w."""
         w = self.omega_n(omega)
         wp = self.beta * w
-        full = (s**2 + w**2) / (s**2 + 2 * self.zeta * wp * s + wp**2)
-        return 1 + self.depth * (full - 1)
+        den = [1.0, 2 * self.zeta * wp, wp ** 2]
+        num = [(1 - self.depth) * dk + self.depth * nk for dk, nk in zip(den, [1.0, 0.0, w ** 2])]
+        return num, den, w
 
 
 @dataclass(frozen=True)
-class Lowpass:
+class Lowpass(_Stage):
     """Second-order low-pass stage w^2 / (s^2 + 2 zeta w s + w^2): the low-pass filters N_f of Eq. (21)
     (the paper's nomenclature: "matrix of the low pass filters"), which roll the loop off below the
     housing's modes.
@@ -163,18 +238,19 @@ class Lowpass:
     zeta: Any
     n_states = 2
 
+    def coefficients(self, omega: Any) -> tuple[list, list, Any]:
+        """Prewarped at w."""
+        w = TWO_PI * self.frequency_hz
+        return [0.0, 0.0, w ** 2], [1.0, 2 * self.zeta * w, w ** 2], w
+
     def ode(self, x: Any, e: Any, omega: Any) -> tuple[Any, Any]:
         w = TWO_PI * self.frequency_hz
         x1, x2 = x[0], x[1]                       # x1 = output, x2 = x1'/w
         return ca.vertcat(w * x2, w * (e - x1) - 2 * self.zeta * w * x2), x1
 
-    def transfer(self, s: np.ndarray, omega: float = 0.0) -> np.ndarray:
-        w = TWO_PI * self.frequency_hz
-        return w**2 / (s**2 + 2 * self.zeta * w * s + w**2)
-
 
 @dataclass(frozen=True)
-class DerivativeFilter:
+class DerivativeFilter(_Stage):
     """The derivative filter of Eq. (21), written tau s / (s + tau) so that D is the low-frequency derivative
     gain (the paper's D s/(s + tau) equals this with its D = our D tau).
 
@@ -187,13 +263,13 @@ class DerivativeFilter:
     cutoff_hz: Any
     n_states = 1
 
+    def coefficients(self, omega: Any) -> tuple[list, list, Any]:
+        tau = TWO_PI * self.cutoff_hz
+        return [tau, 0.0], [1.0, tau], None
+
     def ode(self, x: Any, e: Any, omega: Any) -> tuple[Any, Any]:
         tau = TWO_PI * self.cutoff_hz
         return tau * (e - x), tau * (e - x)
-
-    def transfer(self, s: np.ndarray, omega: float = 0.0) -> np.ndarray:
-        tau = TWO_PI * self.cutoff_hz
-        return tau * s / (s + tau)
 
 
 @dataclass(frozen=True)
@@ -234,9 +310,15 @@ class Digital:
         y = e - (12.0 / t) / wn * x2
         return ca.vertcat(dx1, dx2), y
 
-    def transfer(self, s: np.ndarray, omega: float = 0.0) -> np.ndarray:
+    def tf(self, omega: float = 0.0) -> tuple[list, list]:
+        """The Pade approximant (1 - sT/2 + (sT)^2/12) / (1 + sT/2 + (sT)^2/12), coefficients highest power first.
+        The sampled-data simulator has no discrete form of it: there the delay is a shift register and the hold
+        the DAC's (:mod:`shfes_opt.sim.discrete`)."""
         t = self.dead_time_s
-        return (1 - s * t / 2 + (s * t) ** 2 / 12) / (1 + s * t / 2 + (s * t) ** 2 / 12)
+        return [t * t / 12, -t / 2, 1.0], [t * t / 12, t / 2, 1.0]
+
+    def transfer(self, s: np.ndarray, omega: float = 0.0) -> np.ndarray:
+        return _response(*self.tf(omega), s)
 
 
 @dataclass(frozen=True)

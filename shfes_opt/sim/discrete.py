@@ -6,7 +6,8 @@ layout of its own (:class:`DiscreteLayout`): no Pade dead time. Per sample ``k``
     e_k -> stages (Tustin) -> PD with cross terms (derivative filter, Tustin) -> clip to the DAC range
         -> computation delay (``d`` samples, a shift register) -> held by the DAC over [t_k, t_k+1)
 
-Discretisation (bilinear, ``s = c (1 - z^-1)/(1 + z^-1)``):
+Discretisation (bilinear, ``s = c (1 - z^-1)/(1 + z^-1)``: each block's own ``discrete``,
+:mod:`shfes_opt.control.blocks`):
 
 * lead, lag and the derivative filter: Tustin, ``c = 2 fs``;
 * notches and low-pass stages: Tustin prewarped at the stage frequency ``w``, ``c = w / tan(w / (2 fs))``, so
@@ -25,11 +26,9 @@ import casadi as ca
 import numpy as np
 
 from shfes_opt.components.bearing import AXIS_GROUPS, AXIS_NAMES
-from shfes_opt.control.blocks import DerivativeFilter, Lag, Lead, Lowpass, Notch, pd_matrices
+from shfes_opt.control.blocks import pd_matrices
 from shfes_opt.control.controller import Controller
 from shfes_opt.system.plant import StateLayout
-
-TWO_PI = 2.0 * np.pi
 
 
 @dataclass(frozen=True)
@@ -46,61 +45,6 @@ def delay_samples(ctrl: Controller) -> int:
     return int(round(d))
 
 
-def _stage_tf(stage, omega):
-    """(numerator, denominator) coefficients in s, highest power first, and the prewarp frequency (or None)."""
-    if isinstance(stage, Lead):
-        alpha, t = stage.alpha_t()
-        return [alpha * t, 1.0], [t, 1.0], None
-    if isinstance(stage, Lag):
-        z, p = TWO_PI * stage.zero_hz, TWO_PI * stage.pole_hz
-        return [1.0, z], [1.0, p], None
-    if isinstance(stage, Notch):
-        w = stage.omega_n(omega)
-        wp = stage.beta * w
-        den = [1.0, 2 * stage.zeta * wp, wp ** 2]
-        depth = getattr(stage, "depth", 1.0)             # 1 - depth (1 - N): blend with the identity
-        num = [(1 - depth) * dk + depth * nk for dk, nk in zip(den, [1.0, 0.0, w ** 2])]
-        return num, den, w
-    if isinstance(stage, Lowpass):
-        w = TWO_PI * stage.frequency_hz
-        return [0.0, 0.0, w ** 2], [1.0, 2 * stage.zeta * w, w ** 2], w
-    if isinstance(stage, DerivativeFilter):
-        tau = TWO_PI * stage.cutoff_hz
-        return [tau, 0.0], [1.0, tau], None
-    raise TypeError(f"no discretisation for stage {type(stage).__name__}")
-
-
-def bilinear(num, den, fs: float, prewarp=None):
-    """Bilinear transform of a first- or second-order transfer function.
-
-    Parameters
-    ----------
-    num, den
-        Coefficients in s, highest power first (equal lengths, 2 or 3).
-    fs
-        Sample rate [Hz].
-    prewarp
-        Frequency [rad/s] where the discrete response equals the continuous one exactly, or None (plain Tustin).
-
-    Returns
-    -------
-    (b, a) with ``a[0] = 1``: H(z) = (b0 + b1 z^-1 + ...) / (1 + a1 z^-1 + ...).
-    """
-    if prewarp is None:
-        c = 2.0 * fs
-    else:
-        tan = ca.tan if isinstance(prewarp, (ca.SX, ca.MX)) else np.tan
-        c = prewarp / tan(prewarp / (2.0 * fs))
-    if len(num) == 2:
-        b = [num[0] * c + num[1], -num[0] * c + num[1]]
-        a = [den[0] * c + den[1], -den[0] * c + den[1]]
-    else:
-        c2 = c * c
-        b = [num[0] * c2 + num[1] * c + num[2], -2 * num[0] * c2 + 2 * num[2], num[0] * c2 - num[1] * c + num[2]]
-        a = [den[0] * c2 + den[1] * c + den[2], -2 * den[0] * c2 + 2 * den[2], den[0] * c2 - den[1] * c + den[2]]
-    return [bk / a[0] for bk in b], [1.0] + [ak / a[0] for ak in a[1:]]
-
-
 def _section(b, a, s, e):
     """Direct form II transposed: output and next state of one section."""
     y = b[0] * e + s[0]
@@ -115,7 +59,7 @@ def discrete_layout(ctrl: Controller) -> DiscreteLayout:
     blocks = []
     for axis, g in zip(AXIS_NAMES, AXIS_GROUPS):
         for k, st in enumerate(ctrl.stages[g]):
-            blocks.append((f"{axis}.stage{k}.{type(st).__name__.lower()}", 1 if isinstance(st, (Lead, Lag)) else 2))
+            blocks.append((f"{axis}.stage{k}.{type(st).__name__.lower()}", st.n_states))
         blocks.append((f"{axis}.derivative", 1))
         if d:
             blocks.append((f"{axis}.delay", d))
@@ -177,14 +121,12 @@ def build_discrete(ctrl: Controller) -> DiscreteController:
         sig = e[axis]
         for k, st in enumerate(sym.stages[g]):
             sl = layout[f"{name}.stage{k}.{type(st).__name__.lower()}"]
-            num, den, warp = _stage_tf(st, omega)
-            b, a = bilinear(num, den, fs, warp)
+            b, a = st.discrete(fs, omega)
             sig, new = _section(b, a, [xc[i] for i in range(sl.start, sl.stop)], sig)
             for i, v in zip(range(sl.start, sl.stop), new):
                 nxt[i] = v
         sl = layout[f"{name}.derivative"]
-        num, den, warp = _stage_tf(sym.derivative, omega)
-        b, a = bilinear(num, den, fs, warp)
+        b, a = sym.derivative.discrete(fs, omega)
         dsig, new = _section(b, a, [xc[sl.start]], sig)
         nxt[sl.start] = new[0]
         filtered.append(sig)
