@@ -96,11 +96,13 @@ def test_sensitivity_peak_matches_python_control(cl_mimo):
 
 
 def test_harmonic_amplitudes_match_time_domain(cl_mimo):
-    """Steady amplitude of the axial amplifier under 1x axial runout at 5000 rpm: phasor against lsim."""
+    """Steady amplitude of the axial amplifier under 1x axial runout at 5000 rpm: phasor against lsim, both the
+    dense solve and the modal sum that analyze (through speed_metrics) reports."""
     lin = cl_mimo.linearize(W5000)
     model = cl_mimo.plant.model
     amp = model.sensor.runout.axial_m[0]
-    h = harmonic_amplitudes(cl_mimo, lin)
+    dense = harmonic_amplitudes(cl_mimo, lin)
+    modal = analyze(cl_mimo, 5000.0).harmonic
     # time domain: only the 1x axial runout (z = amp sin(w t)); the axial loop settles within a second
     t = np.arange(0.0, 1.5, 2e-5)
     u = np.zeros((t.size, lin.B.shape[1]))
@@ -111,8 +113,26 @@ def test_harmonic_amplitudes_match_time_domain(cl_mimo):
     tail = t > 1.3
     v_peak = np.abs(y[tail, 4]).max()
     i_peak = np.abs(y[tail, 9]).max()
-    assert v_peak == pytest.approx(h.by_source["v_amp"]["runout_1x"][4] * 1.0, rel=2e-3)
-    assert i_peak == pytest.approx(h.by_source["i_coil"]["runout_1x"][4], rel=2e-3)
+    for h in (dense, modal):
+        assert v_peak == pytest.approx(h.by_source["v_amp"]["runout_1x"][4] * 1.0, rel=2e-3)
+        assert i_peak == pytest.approx(h.by_source["i_coil"]["runout_1x"][4], rel=2e-3)
+
+
+@pytest.mark.parametrize("rpm", [0.0, 2500.0, 5000.0])
+def test_reported_harmonic_response_is_the_dense_one(cl_mimo, rpm):
+    """analyze reports the harmonic response of speed_metrics' modal form (computed once): every source's
+    amplitude of every output agrees with a dense solve per source to 1e-6 of that output's largest amplitude
+    (measured: 2e-11 at 2500 and 5000 rpm, 9e-8 at standstill). The stator's motion is held to the rotor's
+    scale: at standstill the runout is static, the static bearing force on the free rotor is zero, and so is the
+    stator's motion (4e-17 m modal, 6e-21 m dense, against the rotor's 2e-5 m)."""
+    from shfes_opt.system.closedloop import LIN_OUTPUTS
+    res = analyze(cl_mimo, rpm)
+    dense = harmonic_amplitudes(cl_mimo, cl_mimo.linearize(rpm * RPM))
+    for name in LIN_OUTPUTS:
+        scale = float(dense.amplitude["q_rotor" if name == "q_bearing" else name].max())
+        np.testing.assert_allclose(res.harmonic.amplitude[name], dense.amplitude[name], rtol=0, atol=1e-6 * scale)
+        for src, a in dense.by_source[name].items():
+            np.testing.assert_allclose(res.harmonic.by_source[name][src], a, rtol=0, atol=1e-6 * scale)
 
 
 def test_cli_closed_loop_json(capsys):

@@ -70,8 +70,9 @@ def harmonic_amplitudes(cl: ClosedLoop, lin: LinearClosedLoop, form: ModalForm |
 
     Each of :func:`harmonic_sources` solved as a phasor (as the generic
     :func:`shfes_opt.numerics.freq.harmonic_response` does for one system), the magnitudes summed. With ``form``
-    (the loop's modal form) the transfer is a modal sum; without it, a dense solve per source (transfer first,
-    then the phasor: the order the committed results were computed in).
+    (the loop's modal form) the transfer is a modal sum, as every analysis here uses it; without it, a dense
+    solve per source (transfer first, then the phasor), the independent reference the tests hold it to: the two
+    agree to 1e-8 of each output's largest amplitude at 2500 and 5000 rpm, 1e-7 at standstill.
     """
     sources = harmonic_sources(cl.plant.model, lin.omega_rad_per_s)
     cols = np.r_[lin.input_slice("runout"), lin.input_slice("f_imbalance")]
@@ -103,7 +104,7 @@ class ClosedLoopAnalysis:
     f_cap_hz: float
     sensitivity: tuple[PeakResult, ...]
     margins: tuple[Margins, ...]
-    harmonic: HarmonicResponse
+    harmonic: HarmonicResponse | None           # None: the fitted loop is unstable, no steady state
     voltage_limit_v: np.ndarray
     current_limit_a: np.ndarray
     exact: ExactEddyResult | None = None
@@ -137,10 +138,8 @@ class ClosedLoopAnalysis:
         return self.unstable_count == 0 and (self.exact is None or self.exact.unstable_count == 0)
 
     def to_json(self) -> dict:
-        h = self.harmonic.amplitude
-
         def amp(name):    # an unstable loop has no steady state: null, with the reason beside
-            return dict(zip(AXIS_NAMES, map(float, h[name]))) if self.steady else None
+            return dict(zip(AXIS_NAMES, map(float, self.harmonic.amplitude[name]))) if self.steady else None
         return {
             "speed_rpm": self.speed_rpm,
             "poles": [[float(p.real), float(p.imag)] for p in self.poles],
@@ -247,7 +246,8 @@ def speed_metrics(cl: ClosedLoop, speed_rpm: float, theta: np.ndarray | None = N
 
 def analyze(cl: ClosedLoop, speed_rpm: float, theta: np.ndarray | None = None, *, f_cap_hz: float = F_CAP_HZ,
             n_freq: int = 2000) -> ClosedLoopAnalysis:
-    """Full closed-loop analysis at ``speed_rpm`` [rpm], with the exact-eddy verdict beside the fitted one."""
+    """Full closed-loop analysis at ``speed_rpm`` [rpm], with the exact-eddy verdict beside the fitted one: the
+    poles, sensitivity peaks and harmonic response of :func:`speed_metrics` (one modal form), and the loop margins."""
     lin = cl.linearize(speed_rpm * RPM, theta)
     m = speed_metrics(cl, speed_rpm, theta, f_cap_hz=f_cap_hz, n_freq=n_freq, exact=True, lin=lin)
     d = lin.input_slice("d_in")
@@ -261,7 +261,7 @@ def analyze(cl: ClosedLoop, speed_rpm: float, theta: np.ndarray | None = None, *
     margins = tuple(loop_margins(diag[:, k], w) for k in range(5))
     ch = cl.plant.model.amplifier.channels()
     return ClosedLoopAnalysis(speed_rpm=float(speed_rpm), poles=m.poles, f_cap_hz=f_cap_hz, sensitivity=peaks,
-                              margins=margins, harmonic=harmonic_amplitudes(cl, lin),
+                              margins=margins, harmonic=m.harmonic,
                               voltage_limit_v=np.array([c.voltage_limit_v for c in ch]),
                               current_limit_a=np.array([c.current_limit_a for c in ch]),
                               exact=m.exact)
