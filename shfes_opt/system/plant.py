@@ -138,10 +138,9 @@ class Plant:
         layout: a closed loop's modes will do), up to the modes' common factor ``|lambda|^2 / 2``.
 
         A mode ``x e^{lambda t}`` moves every coordinate at ``lambda q``, so the parts' energies are
-        ``q^H M q`` with the rotor's M_f = diag(It, It, m, m, m) of Eq. (14) summed per axis group
-        ("tilt", "radial", "axial", :data:`~shfes_opt.components.bearing.AXIS_GROUPS`) and the housing's
-        :attr:`housing_mass` ("housing"; zero for a rigid housing); their ratios are the parts' shares of the
-        mode's kinetic energy.
+        ``q^H M q`` with the rotor's M_f = diag(It, It, m, m, m) of Eq. (14) summed per axis group (keys
+        :data:`~shfes_opt.components.bearing.GROUPS`) and the housing's :attr:`housing_mass` ("housing"; zero for
+        a rigid housing); their ratios are the parts' shares of the mode's kinetic energy.
 
         Returns
         -------
