@@ -1,8 +1,10 @@
 """Benchmark: frequency response of a 300-state, 5x5 stiff system on 2000 frequencies.
 
-Times ``shfes_opt.numerics.freq.freqresp`` (eig route, and the Schur fallback forced) against
-python-control's state-space evaluation and a dense ``numpy.linalg.solve`` per frequency, on the same
-system in the same process, and reports the largest discrepancy against the dense solve.
+Times what the package uses, the modal sums of :mod:`shfes_opt.numerics.modal` (``modal_form(A)`` once, then
+``ModalForm.transfer(C, B, D)`` evaluated at ``jw``; here on one dense block, as for a loop without a symmetry),
+against two baselines on the same system in the same process: python-control's state-space evaluation and a
+dense ``numpy.linalg.solve`` per frequency (``tests/reference_freq.py``), and reports the largest discrepancy of
+each against the dense solve. The modal form's cost is counted in the modal figure.
 
     python3 benchmarks/bench_freq.py [--states 300] [--freqs 2000] [--repeats 5] [--seed 0]
 
@@ -29,10 +31,12 @@ import scipy.linalg as sla
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
+from reference_freq import dense_freqresp  # noqa: E402
 from timing import timed  # noqa: E402
 
-from shfes_opt.numerics.freq import FrequencyEvaluator, freqresp  # noqa: E402
+from shfes_opt.numerics.modal import modal_form  # noqa: E402
 
 
 def build_system(n: int, n_io: int, seed: int):
@@ -61,11 +65,6 @@ def build_system(n: int, n_io: int, seed: int):
 
 
 
-def dense_solve(A, B, C, D, w):
-    eye = np.eye(A.shape[0])
-    return np.array([C @ np.linalg.solve(1j * wk * eye - A, B) + D for wk in w])
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--states", type=int, default=300, help="number of states n [-]")
@@ -77,32 +76,35 @@ def main(argv: list[str] | None = None) -> int:
 
     A, B, C, D = build_system(args.states, args.io, args.seed)
     w = np.logspace(math.log10(0.1 * 2 * math.pi), math.log10(2e4 * 2 * math.pi), args.freqs)  # 0.1 Hz..20 kHz
-    ev = FrequencyEvaluator(A, B, C, D)
+    form = modal_form(A)
+    cond = np.linalg.cond(form.blocks[0].V)
     print(f"system: n={args.states}, {args.io}x{args.io}, {args.freqs} frequencies; "
-          f"auto route = {ev.method}, eigenvector condition ~ {ev.eigvec_cond:.3g}")
+          f"eigenvector condition {cond:.3g}")
     print(f"max Re(lambda) = {np.linalg.eigvals(A).real.max():.3g} 1/s; "
           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}, cpus={os.cpu_count()}")
 
-    t_eig, H_eig = timed(lambda: freqresp(A, B, C, D, w), args.repeats)
-    t_schur, H_schur = timed(lambda: freqresp(A, B, C, D, w, method="schur"), max(1, args.repeats // 2))
+    t_modal, H_modal = timed(lambda: modal_form(A).transfer(C, B, D)(1j * w), args.repeats)
+    t_diag, h_diag = timed(lambda: modal_form(A).transfer(C, B, D).diagonal(1j * w), args.repeats)
     t0 = time.perf_counter()
     H_ctrl = np.moveaxis(control.ss(A, B, C, D)(1j * w), 2, 0)
     t_ctrl = time.perf_counter() - t0
     t0 = time.perf_counter()
-    H_dense = dense_solve(A, B, C, D, w)
+    H_dense = dense_freqresp(A, B, C, D, w)
     t_dense = time.perf_counter() - t0
 
-    def err(H):
-        return float(np.max(np.abs(H - H_dense)) / np.max(np.abs(H_dense)))
+    def err(H, ref=H_dense):
+        return float(np.max(np.abs(H - ref)) / np.max(np.abs(ref)))
 
-    print(f"freqresp (auto: {ev.method}, verify=3), median of {args.repeats}: {t_eig:8.3f} s   "
-          f"max err {err(H_eig):.1e}")
-    print(f"freqresp (schur forced), median of {max(1, args.repeats // 2)}:   {t_schur:8.3f} s   "
-          f"max err {err(H_schur):.1e}")
-    print(f"python-control {control.__version__} ss(1j w), one run:   {t_ctrl:8.3f} s   max err {err(H_ctrl):.1e}")
-    print(f"dense solve per frequency, one run:      {t_dense:8.3f} s")
-    print(f"speed-up of freqresp: {t_ctrl / t_eig:.1f}x over python-control, {t_dense / t_eig:.1f}x over dense; "
-          f"schur fallback {t_dense / t_schur:.1f}x over dense")
+    rows = [(f"modal sums, full {args.io}x{args.io} (incl. modal form), median of {args.repeats}", t_modal,
+             f"max err {err(H_modal):.1e}"),
+            (f"modal sums, diagonal only (incl. modal form), median of {args.repeats}", t_diag,
+             f"max err {err(h_diag, np.einsum('skk->sk', H_dense)):.1e}"),
+            (f"python-control {control.__version__} ss(1j w), one run", t_ctrl, f"max err {err(H_ctrl):.1e}"),
+            ("dense solve per frequency (reference_freq), one run", t_dense, "")]
+    for label, sec, note in rows:
+        print(f"{label + ':':58s} {sec:8.3f} s   {note}".rstrip())
+    print(f"speed-up of the modal sums: {t_ctrl / t_modal:.1f}x over python-control, {t_dense / t_modal:.1f}x "
+          "over dense")
     print("(max err: largest |H - H_dense| over all entries and frequencies, relative to max |H_dense|)")
     return 0
 

@@ -1,8 +1,9 @@
-"""Frequency-domain analysis tools against independent references.
+"""The frequency-domain tools the package uses, against independent references.
 
-References: python-control's state-space and transfer-function evaluation, a dense solve per
-frequency, closed forms for margins and Routh/pole checks of the stability interval, scipy's lsim
-for the harmonic response, and the ISO 14839-3 zone limits.
+References: python-control's transfer-function evaluation on a fine grid and a dense solve per frequency
+(``tests/reference_freq.py``) for the modal sensitivity peaks of a narrow resonance, python-control's margins,
+closed forms and Routh/pole checks of the stability interval for the loop margins, and the ISO 14839-3 zone
+limits.
 """
 
 from __future__ import annotations
@@ -15,116 +16,18 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 from numpy.testing import assert_allclose
-from scipy import optimize, signal
+from scipy import optimize
 
+from reference_freq import dense_freqresp
 from shfes_opt.numerics import iso14839
-from shfes_opt.numerics.freq import (
-    FrequencyEvaluator,
-    freqresp,
-    harmonic_response,
-    loop_margins,
-    sensitivity_peaks,
-)
+from shfes_opt.numerics.margins import loop_margins
+from shfes_opt.numerics.modal import diagonal_peaks, modal_form
 
 S = control.tf("s")
 
 
-def _modal_blocks(rng: np.random.Generator, n_pairs: int) -> np.ndarray:
-    """Block-diagonal stable A with modes from 1 to 1e3 rad/s, damping 1e-3 to 0.3."""
-    blocks = []
-    for _ in range(n_pairs):
-        wn = 10 ** rng.uniform(0, 3)
-        z = 10 ** rng.uniform(-3, -0.5)
-        wd = wn * math.sqrt(1 - z * z)
-        blocks.append(np.array([[-z * wn, wd], [-wd, -z * wn]]))
-    return sla.block_diag(*blocks)
-
-
-def _dense_reference(A, B, C, D, w):
-    eye = np.eye(A.shape[0])
-    return np.array([C @ np.linalg.solve(1j * wk * eye - A, B) + D for wk in w])
-
-
-def _control_reference(A, B, C, D, w):
-    return np.moveaxis(control.ss(A, B, C, D)(1j * w), 2, 0)  # (ny, nu, nw) -> (nw, ny, nu)
-
-
-@pytest.fixture(scope="module")
-def repeated_system():
-    """n = 60: two exact copies of a 30-state block (repeated eigenvalues), mixed by an orthogonal Q."""
-    rng = np.random.default_rng(1)
-    a0 = _modal_blocks(rng, 15)
-    T = rng.standard_normal((30, 30)) + 3 * np.eye(30)
-    a = T @ a0 @ np.linalg.inv(T)
-    Q, _ = np.linalg.qr(rng.standard_normal((60, 60)))
-    A = Q @ sla.block_diag(a, a) @ Q.T
-    return A, rng.standard_normal((60, 3)), rng.standard_normal((2, 60)), rng.standard_normal((2, 3))
-
-
-@pytest.fixture(scope="module")
-def defective_system():
-    """n = 58: two nearly defective 4x4 Jordan blocks (corner perturbation 1e-14) plus 50 modal states."""
-    rng = np.random.default_rng(2)
-    J = -2 * np.eye(4) + np.diag(np.ones(3), 1)
-    J[-1, 0] = 1e-14
-    A = sla.block_diag(J, 3 * J, _modal_blocks(rng, 25))
-    Q, _ = np.linalg.qr(rng.standard_normal((58, 58)))
-    A = Q @ A @ Q.T
-    return A, rng.standard_normal((58, 3)), rng.standard_normal((2, 58)), np.zeros((2, 3))
-
-
-W_TEST = np.logspace(-1, 4, 400)
-
-
-def test_freqresp_repeated_eigenvalues_eig_route(repeated_system):
-    A, B, C, D = repeated_system
-    ev = FrequencyEvaluator(A, B, C, D)
-    assert ev.method == "eig" and ev.eigvec_cond < 1e8
-    H = freqresp(A, B, C, D, W_TEST)
-    assert H.shape == (W_TEST.size, 2, 3)
-    scale = np.abs(_dense_reference(A, B, C, D, W_TEST)).max()
-    # The system itself (cond(T) and zeta down to 1e-3) limits any method to ~1e-10 of the peak.
-    assert_allclose(H, _dense_reference(A, B, C, D, W_TEST), rtol=1e-8, atol=1e-9 * scale)
-    assert_allclose(H, _control_reference(A, B, C, D, W_TEST), rtol=1e-8, atol=1e-9 * scale)
-
-
-def test_freqresp_nearly_defective_falls_back_to_schur(defective_system):
-    A, B, C, D = defective_system
-    ev = FrequencyEvaluator(A, B, C, D)
-    assert ev.eigvec_cond > 1e8 and ev.method == "schur"
-    H = freqresp(A, B, C, D, W_TEST)
-    ref = _dense_reference(A, B, C, D, W_TEST)
-    scale = np.abs(ref).max()
-    assert_allclose(H, ref, rtol=1e-10, atol=1e-11 * scale)
-    assert_allclose(H, _control_reference(A, B, C, D, W_TEST), rtol=1e-10, atol=1e-11 * scale)
-    # Forcing the eig route on this system is measurably worse: the reason for the fallback.
-    forced = freqresp(A, B, C, D, W_TEST, method="eig", verify=0)
-    assert np.abs(forced - ref).max() > 100 * np.abs(H - ref).max()
-
-
-def test_freqresp_routes_agree_and_verify(repeated_system):
-    A, B, C, D = repeated_system
-    w = W_TEST[::20]
-    ref = _dense_reference(A, B, C, D, w)
-    for method in ("eig", "schur", "dense"):
-        assert_allclose(freqresp(A, B, C, D, w, method=method), ref, rtol=1e-8, atol=1e-9 * np.abs(ref).max())
-    assert FrequencyEvaluator(A, B, C, D, cond_max=1.0).method == "schur"
-    assert FrequencyEvaluator(A, B, C, D).verify(w) < 1e-9
-    # Diagonal-only evaluation matches the full response.
-    Bs, Cs = B[:, :2], C[:2, :]
-    ev = FrequencyEvaluator(A, Bs, Cs, None)
-    assert_allclose(ev.diagonal(w), np.diagonal(ev(w), axis1=1, axis2=2), rtol=1e-12, atol=0)
-
-
-def test_freqresp_input_checks():
-    with pytest.raises(ValueError, match="B must have"):
-        freqresp(np.eye(3), np.ones((2, 1)), np.ones((1, 3)), None, [1.0])
-    with pytest.raises(ValueError, match="NaN"):
-        freqresp(np.eye(2), np.ones((2, 1)), np.ones((1, 2)), None, [np.nan])
-
-
 # --------------------------------------------------------------------------------------------
-# Sensitivity peak of a narrow resonance
+# Sensitivity peak of a narrow resonance (the modal sums and their peak search, numerics.modal)
 # --------------------------------------------------------------------------------------------
 WP = 600.0  # flexible mode [rad/s]
 
@@ -151,45 +54,50 @@ def _physical_realisation():
     return sens.A, sens.B, sens.C, sens.D
 
 
-@pytest.mark.parametrize("realisation, route", [("companion", "schur"), ("physical", "eig")])
-def test_sensitivity_peak_refined_matches_fine_grid(resonant_loop, realisation, route):
-    """The companion form (control.ss of a transfer function) has eigenvector condition ~7e8."""
+def _peaks(A, B, C, D, **kw):
+    form = modal_form(np.asarray(A, float))
+    return diagonal_peaks(form.transfer(np.asarray(C, float), np.asarray(B, float), np.asarray(D, float)),
+                          form.poles(), **kw)
+
+
+@pytest.mark.parametrize("realisation", ["companion", "physical"])
+def test_sensitivity_peak_refined_matches_fine_grid(resonant_loop, realisation):
+    """The modal peak search against python-control's transfer function on a million points around the mode.
+    The companion form (control.ss of a transfer function) has eigenvector condition ~9e8, the physical one
+    ~700; the peak search's own error is below 1e-6 (measured 1e-7 on 300 points, 5e-9 on 2000)."""
     sens, (A, B, C, D), poles = resonant_loop
     if realisation == "physical":
         A, B, C, D = _physical_realisation()
         assert_allclose(np.sort_complex(np.linalg.eigvals(A)), np.sort_complex(poles), rtol=1e-9)
-    assert FrequencyEvaluator(A, B, C, D).method == route
     zeta = -poles.real / np.abs(poles)
     assert zeta.min() < 0.005  # the point of the example: a very lightly damped closed-loop mode
     w_fine = np.linspace(0.95 * WP, 1.05 * WP, 1_000_000)
     mag = np.abs(sens(1j * w_fine))  # python-control transfer-function evaluation
     ref, w_ref = mag.max(), w_fine[mag.argmax()]
     for n in (300, 2000):
-        (pk,) = sensitivity_peaks(A, B, C, D, w_min=1.0, w_max=1e4, n=n)
+        (pk,) = _peaks(A, B, C, D, w_min=1.0, w_max=1e4, n=n)
         assert pk.channel == 0
-        assert_allclose(pk.peak_abs, ref, rtol=1e-7)  # measured ~1e-11; the fine grid is good to ~1e-9
+        assert_allclose(pk.peak_abs, ref, rtol=1e-6)      # the fine grid is good to ~1e-9
         assert_allclose(pk.w_peak_rad_per_s, w_ref, rtol=1e-5)
         assert_allclose(pk.f_peak_hz, pk.w_peak_rad_per_s / (2 * np.pi), rtol=1e-12)
         assert_allclose(pk.peak_db, 20 * np.log10(pk.peak_abs), rtol=1e-12)
     # The 300-point grid alone misses the resonance (a sharp peak falls between grid points): 1.04 against 1.28.
-    coarse = np.abs(freqresp(A, B, C, D, np.logspace(0, 4, 300))[:, 0, 0]).max()
+    coarse = np.abs(dense_freqresp(A, B, C, D, np.logspace(0, 4, 300))[:, 0, 0]).max()
     assert coarse < 0.9 * ref
-    assert pk.zone == "A"
 
 
-def test_sensitivity_peaks_mimo_channels_and_warning(resonant_loop):
+def test_sensitivity_peaks_mimo_channels(resonant_loop):
     _, (A, B, C, D), _ = resonant_loop
     # Two decoupled copies, the second scaled in frequency: per-channel peaks stay separate.
     A2 = sla.block_diag(A, 2 * A)
     B2 = sla.block_diag(B, 2 * B)
     C2 = sla.block_diag(C, C)
     D2 = sla.block_diag(D, D)
-    p0, p1 = sensitivity_peaks(A2, B2, C2, D2, w_min=1.0, w_max=1e4, n=500)
+    p0, p1 = _peaks(A2, B2, C2, D2, w_min=1.0, w_max=1e4, n=500)
     assert (p0.channel, p1.channel) == (0, 1)
     assert_allclose(p1.peak_abs, p0.peak_abs, rtol=1e-6)  # S(s/2) has the same peak...
-    assert_allclose(p1.w_peak_rad_per_s, 2 * p0.w_peak_rad_per_s, rtol=1e-6)  # ...at twice the frequency
-    with pytest.warns(RuntimeWarning, match="not stable"):
-        sensitivity_peaks(A + 1e3 * np.eye(A.shape[0]), B, C, D, w_min=1.0, w_max=1e4, n=50)
+    # ...at twice the frequency, to the search's frequency resolution (8e-4 |Re lambda|: 3e-6 relative here)
+    assert_allclose(p1.w_peak_rad_per_s, 2 * p0.w_peak_rad_per_s, rtol=1e-5)
 
 
 # --------------------------------------------------------------------------------------------
@@ -255,35 +163,6 @@ def test_loop_margins_json_without_crossings():
     assert math.isinf(m.gm_upper) and math.isinf(m.pm_deg) and m.gm_lower == 0.0
     doc = json.loads(m.to_json())
     assert doc["gm_upper"] is None and doc["pm_deg"] is None and doc["w_pm_rad_per_s"] is None
-
-
-# --------------------------------------------------------------------------------------------
-# Harmonic response
-# --------------------------------------------------------------------------------------------
-def test_harmonic_response_matches_time_simulation():
-    rng = np.random.default_rng(3)
-    A = _modal_blocks(rng, 2)
-    A[np.diag_indices(4)] = [-2.0, -2.0, -3.0, -3.0]  # transients die within the run
-    B = rng.standard_normal((4, 2))
-    C = rng.standard_normal((2, 4))
-    D = rng.standard_normal((2, 2))
-    w = 7.0
-    U = np.array([1.0 + 0.5j, -0.3 + 0.8j])
-    Y = harmonic_response(A, B, C, D, w, U)
-    t = np.arange(0.0, 12.0, 2e-4)
-    u = np.real(U[None, :] * np.exp(1j * w * t)[:, None])
-    _, y, _ = signal.lsim((A, B, C, D), u, t)
-    tail = t > 12.0 - 4 * 2 * np.pi / w  # last four periods, transients below e^{-16}
-    basis = np.column_stack([np.cos(w * t[tail]), -np.sin(w * t[tail])])  # Re(Y e^{jwt}) = Yr cos - Yi sin
-    coef, *_ = np.linalg.lstsq(basis, y[tail], rcond=None)
-    Y_sim = coef[0] + 1j * coef[1]
-    assert_allclose(np.abs(Y_sim), np.abs(Y), rtol=1e-3)
-    assert_allclose(np.angle(Y_sim / Y), 0.0, atol=1e-3)
-    # Vectorised form: (k, nu) phasors at k frequencies, and the state phasor on request.
-    Yk, Xk = harmonic_response(A, B, C, D, [w, 2 * w], np.stack([U, 2 * U]), return_state=True)
-    assert Yk.shape == (2, 2) and Xk.shape == (2, 4)
-    assert_allclose(Yk[0], Y, rtol=1e-12)
-    assert_allclose(Yk[1], 2 * (freqresp(A, B, C, D, [2 * w])[0] @ U), rtol=1e-10)
 
 
 # --------------------------------------------------------------------------------------------

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from shfes_opt.numerics.freq import sensitivity_peaks
+from reference_freq import sensitivity_peaks
 from shfes_opt.cli.tune import main as tune_main
 from shfes_opt.system.closedloop import build_closed_loop
 from shfes_opt.control.controller import load_controller
@@ -131,7 +131,8 @@ def test_every_constraint_gradient_against_finite_differences(fd_problem):
 
 def test_one_variable_optimum_matches_a_dense_scan(tmp_path, model):
     """Minimise the worst sensitivity peak over tilt.d alone from a perturbed start; the optimum against a scan
-    of tilt.d whose peaks come from the Schur-based finder of analysis.freq (another code path)."""
+    of tilt.d whose peaks come from the dense-eigendecomposition/Schur finder of tests/reference_freq.py (another
+    code path than the tuner's modal sums)."""
     spec = load_spec(small_spec(tmp_path, '"tilt.d" = { lo = 0.4, hi = 1.6 }', '''
 [goals.max_sensitivity]
 peak = { value = 10.0, source = "assumed: loose" }
