@@ -238,7 +238,7 @@ def load_controller(path: str | Path) -> Controller:
             stages[g] = tuple(items)
         st_sec.done()
     top.done()
-    _cross_checks(top, dg, digital, derivative, gains, stages)
+    _cross_checks(top, digital, derivative, gains, stages)
     return Controller(name=name, description=description, gains=gains, cross=cross, derivative=derivative,
                       stages=stages, digital=digital, path=str(path), sha256=digest, provenance=tuple(record),
                       claims=claims)
@@ -251,7 +251,7 @@ MIN_PD_CORNER_HZ = 0.01
 _FREQUENCY_FIELDS = ("center_hz", "zero_hz", "pole_hz", "frequency_hz")
 
 
-def _cross_checks(top: Section, dg: Section, digital: Digital, derivative: DerivativeFilter,
+def _cross_checks(top: Section, digital: Digital, derivative: DerivativeFilter,
                   gains: dict[str, PDGains], stages: dict[str, tuple]) -> None:
     """Relations that physics demands between a controller's fields (one-line InputError each)."""
     nyquist = digital.sample_rate_hz / 2.0

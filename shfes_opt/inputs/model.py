@@ -181,7 +181,7 @@ FIT_BELOW_RIGID_BODY = 10.0
 SECTION_GYRATION_MAX_M = 1.0
 
 
-def _cross_checks(r: Section, b: Section, fit: Section, eddy_sec: Section, h: Section, a: Section,
+def _cross_checks(r: Section, fit: Section, eddy_sec: Section, h: Section, a: Section,
                   rotor: RotorParams, bearing: BearingParams, housing: HousingParams, cutoff: float,
                   amplifier: AmplifierParams) -> None:
     """Relations between fields that physics demands (each a one-line InputError naming the key and value)."""
@@ -246,7 +246,7 @@ def _cross_checks(r: Section, b: Section, fit: Section, eddy_sec: Section, h: Se
                                                                     f"{polar:.4g} m^4 (equal only for a circle)")
 
 
-def _read_bearing(top: Section) -> tuple[BearingParams, Section, Section, Section]:
+def _read_bearing(top: Section) -> tuple[BearingParams, Section, Section]:
     """The [bearing] table (Table 2 and the eddy-current data); also its sections, for the cross-checks."""
     b = top.section("bearing")
     kp = {g: b.number(k, negative=True) for g, k in
@@ -288,7 +288,7 @@ def _read_bearing(top: Section) -> tuple[BearingParams, Section, Section, Sectio
                             kp_axial_n_per_m=kp["axial"], ki_tilt_n_m_per_a=ki["tilt"],
                             ki_radial_n_per_a=ki["radial"], ki_axial_n_per_a=ki["axial"],
                             eddy_tilt=eddy["tilt"], eddy_radial=eddy["radial"], eddy_axial=eddy["axial"])
-    return bearing, b, fit, eddy_sec
+    return bearing, fit, eddy_sec
 
 
 def _read_sensor(top: Section) -> SensorParams:
@@ -337,7 +337,7 @@ def load_model(path: str | Path = DEFAULT_MODEL) -> ModelParams:
                         rated_speed_rad_per_s=r.number("rated_speed_rpm", positive=True) * RPM)
     r.done()
 
-    bearing, b, fit, eddy_sec = _read_bearing(top)
+    bearing, fit, eddy_sec = _read_bearing(top)
 
     h = top.section("housing")
     cutoff = h.number("reduction_cutoff_hz", positive=True)
@@ -352,7 +352,7 @@ def load_model(path: str | Path = DEFAULT_MODEL) -> ModelParams:
     sensor = _read_sensor(top)
     catcher = _read_dataclass(top.section("catcher"), CatcherParams, nonnegative=("damping_ratio",))
     top.done()
-    _cross_checks(r, b, fit, eddy_sec, h, a, rotor, bearing, housing, cutoff, amplifier)
+    _cross_checks(r, fit, eddy_sec, h, a, rotor, bearing, housing, cutoff, amplifier)
 
     return ModelParams(name=name, description=description, path=str(path), sha256=digest, options=options,
                        rotor=rotor, bearing=bearing, housing=housing, housing_reduction_cutoff_hz=cutoff,

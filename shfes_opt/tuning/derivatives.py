@@ -40,7 +40,7 @@ class SparseDerivative:
     values: np.ndarray
     to_par: sp.csr_matrix          # (n_par, nnz): sums the entries of each parameter, values included
 
-    def contract(self, left: np.ndarray, right: np.ndarray, n_par: int) -> np.ndarray:
+    def contract(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
         """``left[:, rows] dM right[cols, :]`` per parameter, for stacked vectors: shape ``(k, n_par)``.
 
         ``left`` is ``(k, shape[0])`` and ``right`` ``(shape[1], k)``: the k pairs are contracted one by one.
@@ -89,7 +89,7 @@ def eigen_derivatives(form: ModalForm, dA: SparseDerivative, n_par: int) -> list
     out = []
     for blk in form.blocks:
         right, left = eigen_vectors(blk)
-        out.append(dA.contract(left, right, n_par))
+        out.append(dA.contract(left, right))
     return out
 
 
@@ -126,7 +126,7 @@ def transfer_derivative(x: np.ndarray, y: np.ndarray, d: dict[str, SparseDerivat
     """
     assert out in LIN_OUTPUTS
     da, db, dc, dd = d["A"], d["B"], d[f"C_{out}"], d[f"D_{out}"]
-    grad = da.contract(y[None, :], x[:, None], n_par)[0]
+    grad = da.contract(y[None, :], x[:, None])[0]
     # dB restricted to the input columns, weighted by u
     sel = np.isin(db.cols, b_cols)
     if sel.any():

@@ -125,7 +125,7 @@ def speeds_around(design_rpm: float, spread: float) -> tuple[float, ...]:
     return tuple(sorted({design_rpm * (1 - spread), design_rpm, design_rpm * (1 + spread)}))
 
 
-def _variables(sec: Section, start: Controller, path: str) -> tuple[Variable, ...]:
+def _variables(sec: Section, start: Controller) -> tuple[Variable, ...]:
     names = start.parameter_names()
     values = dict(zip(names, start.pack()))
     out = []
@@ -200,7 +200,7 @@ def load_spec(path: str | Path, start: str | Path | None = None) -> TuningSpec:
         plants.append(PlantVariant(f"strong (+-{scale:g})", {"kp": 1 - scale, "ki": 1 + scale,
                                                               "inductance": 1 - scale, "eddy_lag": 1 - scale}))
 
-    variables = _variables(top.section("variables"), start, str(path))
+    variables = _variables(top.section("variables"), start)
 
     ob = top.section("objective")
     ob.string("type", ("max_sensitivity",))
