@@ -1,13 +1,18 @@
 """The tuner: every constraint's gradient against finite differences at a non-default point, a one-variable
-problem whose optimum a dense scan with an independent peak finder locates, an unreachable spec refused with
-its constraint named, the written controller loading back to the same poles, and bad specs refused in one line."""
+problem whose optimum a dense scan with an independent peak finder locates, the NLP's return path on a toy
+problem with closed-form multipliers (KKT at the optimum, the best feasible iterate's own multipliers, one
+feasibility tolerance, the guard's count), an unreachable spec refused with its constraint named, the written
+controller loading back to the same poles, and bad specs refused in one line."""
 
 from __future__ import annotations
 
 import json
+import re
 import warnings
 from pathlib import Path
+from types import SimpleNamespace
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -16,9 +21,10 @@ from shfes_opt.cli.tune import main as tune_main
 from shfes_opt.system.closedloop import build_closed_loop
 from shfes_opt.control.controller import load_controller
 from shfes_opt.units import RPM
+from shfes_opt.tuning import nlp
 from shfes_opt.tuning import result as R
-from shfes_opt.tuning.goals import MaxSensitivity
-from shfes_opt.tuning.nlp import TuningProblem, scenario_eval, solve
+from shfes_opt.tuning.goals import MaxSensitivity, MinDecay
+from shfes_opt.tuning.nlp import FEASIBILITY_TOL, SolveResult, TuningProblem, _Progress, scenario_eval, solve
 from shfes_opt.tuning.spec import load_spec
 
 TUNING = Path(__file__).resolve().parent.parent / "tuning"
@@ -165,6 +171,117 @@ peak = { value = 10.0, source = "assumed: loose" }
     fvals = np.array([worst_peak(d) for d in fine])
     assert worst_peak(d_opt) <= fvals.min() * (1 + 2e-3)
     assert res.x[-1] == pytest.approx(worst_peak(d_opt), rel=2e-3)
+
+
+class ToyProblem:
+    """A stand-in for :class:`TuningProblem` whose solution and multipliers are known in closed form.
+
+    ``x = [z, t]``; minimise ``t + w z^2`` subject to the "sensitivity" rows ``(z - 1)^2 + 1 - t <= 0`` and
+    ``0.5 - t <= 0`` (twice, never active) and the "decay" row ``exp(k (z - 1/2)) - 1 <= 0``, steep like a pole's
+    real part near the imaginary axis. The optimum is ``z = 1/2, t = 5/4`` (for w < 1), where stationarity,
+    ``1 - lam_s = 0`` in t and ``2 w z + 2 (z - 1) lam_s + k lam_c = 0`` in z, gives ``lam_s = 1`` and
+    ``lam_c = (1 - w)/k``; the bounds are inactive (``lam_x = 0``). ``above`` collects the distinct points
+    evaluated where the decay row exceeds ``above_level``.
+    """
+
+    names = ["sensitivity_tilt", "sensitivity_radial", "sensitivity_axial", "min_decay"]
+    nx = 2
+    scenarios = [None]
+
+    def __init__(self, k: float = 20.0, w: float = 0.2, max_iter: int = 50, above_level: float = np.inf):
+        self.k, self.w, self.above_level, self.above = k, w, above_level, set()
+        self.spec = SimpleNamespace(peak_limit=3.0, gain_change_weight=w, max_iter=max_iter,
+                                    goals=(MaxSensitivity(peak=3.0), MinDecay(rate_per_s=1.0)))
+
+    def bounds(self):
+        return np.array([-5.0, 1.0]), np.array([5.0, 3.0])
+
+    def theta(self, z):
+        return np.array(z, float)
+
+    def evaluate(self, x):
+        z, t = x
+        e = np.exp(self.k * (z - 0.5))
+        if e - 1 > self.above_level:
+            self.above.add(np.asarray(x, float).tobytes())
+        g = np.array([(z - 1) ** 2 + 1 - t, 0.5 - t, 0.5 - t, e - 1])
+        return g, np.array([[2 * (z - 1), -1.0], [0.0, -1.0], [0.0, -1.0], [self.k * e, 0.0]])
+
+
+def test_multipliers_at_the_optimum_are_the_closed_form_ones():
+    """IPOPT's last iterate at the toy's optimum: the point, lam_g = (1, 0, 0, (1 - w)/k), lam_x = 0, and the KKT
+    stationarity grad f + J^T lam_g + lam_x = 0 there (f = t + w z^2)."""
+    prob = ToyProblem()
+    res = solve(prob, stream=None)
+    assert res.success and res.returned == "last iterate" and res.met
+    np.testing.assert_allclose(res.x, [0.5, 1.25], atol=1e-6)
+    np.testing.assert_allclose(res.lam_g, [1.0, 0.0, 0.0, (1 - prob.w) / prob.k], atol=1e-5)
+    np.testing.assert_allclose(res.lam_x, 0.0, atol=1e-6)
+    _, jac = prob.evaluate(res.x)
+    grad_f = np.array([2 * prob.w * res.x[0], 1.0])
+    np.testing.assert_allclose(grad_f + jac.T @ res.lam_g + res.lam_x, 0.0, atol=1e-5)
+
+
+def test_best_feasible_iterate_is_returned_with_its_own_multipliers():
+    """Stopped by the iteration limit where the last iterate misses the decay row, the solve returns its best
+    feasible iterate k; its point and multipliers are the ones IPOPT itself returns when stopped at iteration k
+    (where that iterate is the last), not those of the infeasible last iterate."""
+    for n in range(2, 15):
+        res = solve(ToyProblem(max_iter=n), stream=None)
+        if res.returned.startswith("best feasible iterate"):
+            break
+    else:
+        pytest.fail("no iteration limit leaves the toy's last iterate infeasible")
+    k, of = map(int, re.fullmatch(r"best feasible iterate \((\d+) of (\d+)\)", res.returned).groups())
+    assert of == n == res.iterations and k < n and res.met
+    at_k = solve(ToyProblem(max_iter=k), stream=None)
+    assert at_k.returned == "last iterate" and at_k.met
+    np.testing.assert_allclose(res.x, at_k.x, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(res.lam_g, at_k.lam_g, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(res.lam_x, at_k.lam_x, rtol=1e-9, atol=1e-12)
+    # and they are not yet the optimum's: the iterate is returned as it was
+    assert abs(res.lam_g[0] - 1.0) > 1e-3
+
+
+def test_one_feasibility_tolerance_on_both_paths():
+    """A decay row at +5e-7 is met both by the best-feasible fallback's test of each iterate and by the final
+    check of the point returned (SolveResult.met, which solve asks of its last iterate); at +2e-6 by neither."""
+    assert 5e-7 < FEASIBILITY_TOL < 2e-6
+    sens = np.array([True, True, True, False])
+    lam_g = np.array([0.9, 0.0, 0.0, 0.05])
+    for value, met in ((5e-7, True), (2e-6, False)):
+        g = np.array([-0.01, -0.75, -0.75, value])
+        progress = _Progress(2, 4, None, 0.0, sens, 3.0, 0.0)
+        progress(x=ca.DM([0.4, 1.37]), f=1.37, g=ca.DM(g), lam_x=ca.DM([0.0, 0.0]), lam_g=ca.DM(lam_g))
+        assert (progress.best is not None) == met, value
+        if met:
+            np.testing.assert_array_equal(progress.best.lam_g, lam_g)
+            assert progress.best.objective == pytest.approx(1.37)
+        res = SolveResult(x=np.array([0.4, 1.37]), theta=np.array([0.4]), status="", success=False, iterations=1,
+                          wall_s=0.0, objective=1.37, g=g, lam_g=lam_g, names=ToyProblem.names)
+        assert res.met == met and res.failing() == ([] if met else [("min_decay", value)])
+    # a NaN row is not met
+    nan = SolveResult(x=np.zeros(2), theta=np.zeros(1), status="", success=False, iterations=1, wall_s=0.0,
+                      objective=0.0, g=np.array([-1.0, -1.0, -1.0, np.nan]), lam_g=np.zeros(4),
+                      names=ToyProblem.names)
+    assert not nan.met and nan.failing()[0][0] == "min_decay"
+
+
+def test_guard_counts_the_trial_points_it_refuses(monkeypatch):
+    """The decay row starts at -1, so the guard is GUARD = 5: IPOPT's long early steps land where
+    exp(k (z - 1/2)) - 1 > 5, and exactly those distinct trial points are counted. With the guard off the count
+    is zero, and both runs reach the same closed-form optimum."""
+    assert nlp.GUARD == 5.0
+    prob = ToyProblem(above_level=nlp.GUARD)
+    res = solve(prob, stream=None)
+    assert res.guarded_points > 0 and res.guarded_points == len(prob.above)
+    monkeypatch.setattr(nlp, "GUARD", np.inf)
+    prob_off = ToyProblem(above_level=5.0)
+    off = solve(prob_off, stream=None)
+    assert off.guarded_points == 0 and len(prob_off.above) > 0      # the same kind of trial points, not refused
+    for r in (res, off):
+        assert r.success
+        np.testing.assert_allclose(r.x, [0.5, 1.25], atol=1e-6)
 
 
 def test_unreachable_spec_is_refused_naming_the_constraint(tmp_path, capsys):

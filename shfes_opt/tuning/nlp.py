@@ -9,6 +9,15 @@ plant variant at a design speed), ``g(x) <= 0``.
 The constraints are one ``casadi.Callback`` whose Jacobian is another callback: eigenvalue and frequency-response
 derivatives from :mod:`shfes_opt.tuning.derivatives`, exact in theta (CasADi Jacobians of the loop's matrices).
 Second derivatives of eigenvalues are not formed: IPOPT runs with its limited-memory Hessian approximation.
+
+A constraint counts as met at ``g <= FEASIBILITY_TOL`` everywhere: in the best-feasible fallback, in the final
+check and in :meth:`SolveResult.failing`. A hidden trust region guards the line search: a trial point whose
+damping, decay or headroom rows exceed :data:`GUARD` (or twice the start's worst) is answered with NaN, which
+IPOPT takes as an evaluation error and answers by shortening its step; such points never become iterates, and
+:attr:`SolveResult.guarded_points` says how many there were (zero: the guard never acted on the run).
+
+The multipliers reported (``lam_g``, ``lam_x``) are those of the point returned: IPOPT's final ones with its
+last iterate, or those it held at the best feasible iterate when that one is returned.
 """
 
 from __future__ import annotations
@@ -145,6 +154,12 @@ def scenario_eval(sc: Scenario, theta: np.ndarray) -> ScenarioEval:
                         sc.deriv(sc.speed_rpm * RPM, theta), len(theta))
 
 
+#: The one feasibility tolerance: g <= FEASIBILITY_TOL is met. The rows are normalised (KS maxima of margins
+#: divided by their floors, |S| - t with |S| near 2, amplitude / allowed - 1), so 1e-6 is a millionth of a floor
+#: or a limit: far below anything the physics distinguishes, and above the evaluation's own noise (eigenvalues and
+#: dense solves to ~1e-10) and the 1e-8 to which IPOPT meets the default spec's active rows from either side.
+FEASIBILITY_TOL = 1e-6
+
 #: Trial points whose damping, decay or headroom constraints exceed this (or twice the start's worst) are
 #: reported to IPOPT as evaluation errors, so that its line search backs off instead of stepping deep into
 #: unstable loops (decay row 5: a pole at Re = +2 1/s with the default 0.5 1/s rate): a crude trust region.
@@ -156,6 +171,7 @@ class _Constraints(ca.Callback):
         ca.Callback.__init__(self)
         self.prob, self.ng, self.guard = prob, ng, guard
         self.mask = ~sens_mask(prob)
+        self._guarded: set[bytes] = set()        # the distinct trial points answered with NaN
         self.construct("tuning_constraints", {"enable_fd": False})
 
     def get_n_in(self):
@@ -170,9 +186,16 @@ class _Constraints(ca.Callback):
     def get_sparsity_out(self, i):
         return ca.Sparsity.dense(self.ng, 1)
 
+    @property
+    def guarded(self) -> int:
+        """How many distinct trial points the guard answered with NaN."""
+        return len(self._guarded)
+
     def eval(self, arg):
-        g = self.prob.evaluate(np.asarray(arg[0], float).ravel())[0]
+        x = np.asarray(arg[0], float).ravel()
+        g = self.prob.evaluate(x)[0]
         if self.mask.any() and g[self.mask].max() > self.guard:
+            self._guarded.add(x.tobytes())
             return [ca.DM(np.full(g.size, np.nan))]
         return [ca.DM(g)]
 
@@ -206,14 +229,27 @@ class _Jacobian(ca.Callback):
         return [ca.DM(self.prob.evaluate(np.asarray(arg[0], float).ravel())[1])]
 
 
+@dataclass(frozen=True)
+class _Iterate:
+    """An iterate kept by :class:`_Progress`: its objective (t raised to the peaks), number, point and the
+    multipliers IPOPT held there."""
+
+    objective: float
+    k: int
+    x: np.ndarray
+    lam_g: np.ndarray
+    lam_x: np.ndarray
+
+
 class _Progress(ca.Callback):
-    """IPOPT's iterations to a stream: iteration, objective (the worst peak), worst constraint."""
+    """IPOPT's iterations to a stream (iteration, objective (the worst peak), worst constraint), and the best
+    iterate that meets every non-sensitivity row, with its multipliers."""
 
     def __init__(self, nx: int, ng: int, stream, t0: float, sens: np.ndarray, t_max: float, weight: float):
         ca.Callback.__init__(self)
         self.nx, self.ng, self.stream, self.t0, self.k = nx, ng, stream, t0, 0
         self.sens, self.t_max, self.weight = sens, t_max, weight
-        self.best: tuple[float, int, np.ndarray] | None = None     # (objective, iteration, x) of the best feasible
+        self.best: _Iterate | None = None
         self.construct("tuning_progress", {})
 
     def get_n_in(self):
@@ -239,23 +275,29 @@ class _Progress(ca.Callback):
         return ca.Sparsity(0, 0)
 
     def eval(self, arg):
-        x = np.asarray(arg[0], float).ravel()
-        g = np.asarray(arg[2], float).ravel()
+        out = dict(zip(ca.nlpsol_out(), arg))
+        x = np.asarray(out["x"], float).ravel()
+        g = np.asarray(out["g"], float).ravel()
         if self.stream is not None:
             print(f"shfes-tune: iter {self.k:3d}  worst peak t {x[-1]:.4f}  max g {g.max():+.3e}  "
                   f"{time.perf_counter() - self.t0:6.1f} s", file=self.stream, flush=True)
         # the best iterate that meets every non-sensitivity row, its t raised to the peaks (as solve() does)
-        if np.all(g[~self.sens] <= 0.0):
+        if np.all(g[~self.sens] <= FEASIBILITY_TOL):
             t = x[-1] + max(0.0, float(g[self.sens].max()))
             f = t + self.weight * float(np.sum(x[:-1] ** 2))
-            if t <= self.t_max and (self.best is None or f < self.best[0]):
-                self.best = (f, self.k, x.copy())
+            if t <= self.t_max and (self.best is None or f < self.best.objective):
+                self.best = _Iterate(f, self.k, x.copy(), np.asarray(out["lam_g"], float).ravel().copy(),
+                                     np.asarray(out["lam_x"], float).ravel().copy())
         self.k += 1
         return [0]
 
 
 @dataclass(frozen=True)
 class SolveResult:
+    """The point returned by :func:`solve` (``x = [z, t]``, ``theta`` the full tuning vector), its constraint
+    values ``g`` (<= 0 met, one row per ``names``) and the multipliers IPOPT held at that point: ``lam_g`` of the
+    constraints, ``lam_x`` of the bounds on x (positive at an upper bound, negative at a lower one)."""
+
     x: np.ndarray
     theta: np.ndarray
     status: str
@@ -268,6 +310,19 @@ class SolveResult:
     names: list[str]
     #: which iterate was returned: IPOPT's last, or (when the last misses a constraint) the best feasible one
     returned: str = "last iterate"
+    lam_x: np.ndarray | None = None
+    #: trial points the guard answered with NaN (:data:`GUARD`): zero when it never acted
+    guarded_points: int = 0
+
+    def failing(self) -> list[tuple[str, float]]:
+        """The constraints not met at the point returned, ``(name, g)`` with ``g > FEASIBILITY_TOL`` (or NaN),
+        in row order."""
+        return [(n, float(g)) for n, g in zip(self.names, self.g) if not g <= FEASIBILITY_TOL]
+
+    @property
+    def met(self) -> bool:
+        """Every constraint holds at the point returned (to :data:`FEASIBILITY_TOL`)."""
+        return not self.failing()
 
 
 def solve(prob: TuningProblem, *, stream=sys.stderr, max_iter: int | None = None) -> SolveResult:
@@ -309,18 +364,23 @@ def solve(prob: TuningProblem, *, stream=sys.stderr, max_iter: int | None = None
             g, _ = prob.evaluate(x)
         return x, g
 
-    xs, g = lifted(np.asarray(res["x"], float).ravel())
-    returned, objective = "last iterate", float(res["f"])
+    def result(x: np.ndarray, objective: float, lam_g, lam_x, returned: str) -> SolveResult:
+        xs, g = lifted(x)
+        return SolveResult(x=xs, theta=prob.theta(xs[:-1]), status=str(stats.get("return_status")),
+                           success=bool(stats.get("success")), iterations=int(stats.get("iter_count", 0)),
+                           wall_s=time.perf_counter() - t0, objective=objective, g=g,
+                           lam_g=np.asarray(lam_g, float).ravel(), names=prob.names, returned=returned,
+                           lam_x=np.asarray(lam_x, float).ravel(), guarded_points=cons.guarded)
+
+    last = result(np.asarray(res["x"], float).ravel(), float(res["f"]), res["lam_g"], res["lam_x"], "last iterate")
     # IPOPT's iterates need not stay feasible: where its last one misses a constraint, the best iterate that met
-    # them all (the warm start included) is returned instead, and the report says so
-    if not np.all(g <= 1e-6) and progress.best is not None:
-        objective, k, x_best = progress.best
-        xs, g = lifted(x_best)
-        returned = f"best feasible iterate ({k} of {int(stats.get('iter_count', 0))})"
-    return SolveResult(x=xs, theta=prob.theta(xs[:-1]), status=str(stats.get("return_status")),
-                       success=bool(stats.get("success")), iterations=int(stats.get("iter_count", 0)),
-                       wall_s=time.perf_counter() - t0, objective=objective, g=g,
-                       lam_g=np.asarray(res["lam_g"], float).ravel(), names=prob.names, returned=returned)
+    # them all (the warm start included) is returned instead, with the multipliers IPOPT held there, and the
+    # report says so
+    best = progress.best
+    if last.met or best is None:
+        return last
+    return result(best.x, best.objective, best.lam_g, best.lam_x,
+                  f"best feasible iterate ({best.k} of {last.iterations})")
 
 
 def sens_mask(prob: TuningProblem) -> np.ndarray:
