@@ -22,10 +22,9 @@ from shfes_opt.system.closedloop import build_closed_loop
 from shfes_opt.control.controller import load_controller
 from shfes_opt.units import RPM
 from shfes_opt.tuning import nlp
-from shfes_opt.tuning import result as R
 from shfes_opt.tuning.goals import MaxSensitivity, MinDecay
 from shfes_opt.tuning.nlp import FEASIBILITY_TOL, SolveResult, TuningProblem, _Progress, scenario_eval, solve
-from shfes_opt.tuning.spec import load_spec
+from shfes_opt.tuning.spec import load_spec, provenance_key
 
 TUNING = Path(__file__).resolve().parent.parent / "tuning"
 
@@ -324,7 +323,7 @@ def test_cli_writes_a_controller_that_loads_back_to_the_same_poles(tmp_path, mod
     a = np.sort_complex(build_closed_loop(plant, ctrl).linearize(5000 * RPM).poles())
     b = np.sort_complex(build_closed_loop(plant, spec.start).linearize(5000 * RPM, theta).poles())
     np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9)
-    assert all(p.kind == "tuned" for p in ctrl.provenance if p.key in {R.provenance_key(v.name) for v in spec.variables})
+    assert all(p.kind == "tuned" for p in ctrl.provenance if p.key in {provenance_key(v.name) for v in spec.variables})
 
 
 @pytest.mark.parametrize("old, new, key", [
