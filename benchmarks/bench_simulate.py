@@ -32,7 +32,7 @@ from shfes_opt.numerics.parallel import single_blas_thread  # noqa: E402
 from shfes_opt.system.plant import build_plant  # noqa: E402
 from shfes_opt.sim.loop import LoopSettings, SampledLoop  # noqa: E402
 from shfes_opt.sim.reference import reference_run  # noqa: E402
-from shfes_opt.sim.result import prepare, settled_sensors  # noqa: E402
+from shfes_opt.sim.prepare import prepare, settled_sensors  # noqa: E402
 from shfes_opt.sim.run import RunInputs, run  # noqa: E402
 from shfes_opt.sim.scenario import load_scenario  # noqa: E402
 
@@ -76,7 +76,7 @@ def main() -> int:
         # ---- the fast scheme's speed on the scenario -------------------------------------------------------
         scen = load_scenario(ROOT / "tuning" / "fullspeed.toml")
         t0 = time.perf_counter()
-        loop, inputs, _, scen = prepare(scen, model, ctrl, duration_s=args.seconds)
+        loop, inputs, scen = prepare(scen, model, ctrl, duration_s=args.seconds)
         loop.chunk_function(loop.settings.unroll)
         t_build = time.perf_counter() - t0
         cpu0 = time.process_time()

@@ -17,7 +17,7 @@ from shfes_opt.inputs.data import DEFAULT_MODEL
 from shfes_opt.inputs.model import load_model
 from shfes_opt.inputs.params import InputError, read_toml
 from shfes_opt.inputs.ranges import CONTROLLER_RANGES, MODEL_RANGES, SCENARIO_RANGES, SPEC_RANGES
-from shfes_opt.tuning.result import provenance_key
+from shfes_opt.tuning.spec import provenance_key
 from shfes_opt.tuning.spec import load_spec
 
 ROOT = DEFAULT_MODEL.parent.parent

@@ -14,7 +14,7 @@ import pytest
 from shfes_opt.cli.analyze import main as analyze_main
 from shfes_opt.cli.check import main as check_main
 from shfes_opt.control.controller import load_controller
-from shfes_opt.tuning.result import to_json
+from shfes_opt.output.files import json_bytes
 from shfes_opt.tuning.schedule import GainSchedule, load_schedule
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -27,7 +27,7 @@ def _write(tmp_path: Path, sched: GainSchedule, claims: dict | None = None) -> P
     if claims:
         body["claims"] = claims
     p = tmp_path / "schedule.json"
-    p.write_bytes(to_json(body))
+    p.write_bytes(json_bytes(body))
     return p
 
 
@@ -82,35 +82,42 @@ def test_bad_schedule_is_refused_in_one_line(tmp_path, capsys, key, value):
     assert len(err) == 1 and key in err[0]
 
 
-def test_a_refinement_point_that_cannot_be_met_is_named(monkeypatch, capsys):
+def _fake_result(names, g, theta, status="Solve_Succeeded"):
+    """A stand-in for :class:`~shfes_opt.tuning.nlp.SolveResult`: the constraints ``g`` (met where <= 0)."""
+    from types import SimpleNamespace
+    g = np.asarray(g, float)
+    return SimpleNamespace(names=names, g=g, theta=theta, status=status,
+                           failing=lambda: [(n, float(v)) for n, v in zip(names, g) if v > 0])
+
+
+def test_a_refinement_point_that_cannot_be_met_is_named(monkeypatch):
     """Where the interpolation falls short between two design points, a point is added midway, warm-started from
     the end nearer the first shortfall; when that point cannot be met, _refine says so (not "every design point
-    met") and returns None; a point that is met is returned."""
+    met") and returns no new point; a point that is met is returned."""
     from types import SimpleNamespace
 
     import shfes_opt.tuning.nlp as nlp
-    from shfes_opt.cli.schedule import _refine
+    from shfes_opt.workflows.schedule import _refine
     seen = []
 
     def fake_solve(prob, stream=None, max_iter=None):
         speeds, theta = prob
         seen.append((speeds[1], float(theta[0])))
         ok = speeds[1] != 3620.0
-        return SimpleNamespace(names=["nominal @ 3620 rpm: min_damping"], g=np.array([-1.0 if ok else 0.4]),
-                               theta=theta, status="Maximum_Iterations_Exceeded")
+        return _fake_result(["nominal @ 3620 rpm: min_damping"], [-1.0 if ok else 0.4], theta,
+                            "Maximum_Iterations_Exceeded")
 
     monkeypatch.setattr(nlp, "solve", fake_solve)
-    results = {s: (SimpleNamespace(theta=np.array([s])), []) for s in (3500.0, 3750.0, 4000.0)}
+    points = {s: SimpleNamespace(theta=np.array([s])) for s in (3500.0, 3750.0, 4000.0)}
     spec = SimpleNamespace(spread=0.05, neighbour_max_iter=40)
     base = SimpleNamespace(retarget=lambda speeds, theta: (speeds, theta))
-    args = SimpleNamespace(max_iter=None)
     done = lambda rpm, res, how: None  # noqa: E731
-    assert _refine([3880.0], [3500.0, 3750.0, 4000.0], results, spec, base, args, done) == [3880.0]
+    assert _refine([3880.0], [3500.0, 3750.0, 4000.0], points, spec, base, None, done) == ([3880.0], [])
     assert seen[-1] == (3880.0, 4000.0)                         # warm-started from the nearer end
-    assert _refine([3600.0], [3500.0, 3750.0, 4000.0], results, spec, base, args, done) is None
-    out = capsys.readouterr().out
-    assert "3620 rpm is not met" in out and "min_damping at nominal @ 3620 rpm +0.4" in out
-    assert "every design point met" not in out
+    added, failure = _refine([3600.0], [3500.0, 3750.0, 4000.0], points, spec, base, None, done)
+    assert added == [] and len(failure) == 1
+    assert "3620 rpm is not met" in failure[0] and "min_damping at nominal @ 3620 rpm +0.4" in failure[0]
+    assert "every design point met" not in failure[0]
 
 
 def test_two_neighbour_chains_cover_a_point_one_of_them_fails(monkeypatch):
@@ -120,7 +127,7 @@ def test_two_neighbour_chains_cover_a_point_one_of_them_fails(monkeypatch):
     from types import SimpleNamespace
 
     import shfes_opt.tuning.nlp as nlp
-    from shfes_opt.cli.schedule import _chains
+    from shfes_opt.workflows.schedule import _chains
     designs = np.arange(5000.0, 2499.0, -250.0)
     calls, iters = [], []
 
@@ -129,7 +136,7 @@ def test_two_neighbour_chains_cover_a_point_one_of_them_fails(monkeypatch):
         calls.append((rpm, float(theta[0])))
         iters.append(max_iter)
         ok = not (rpm == 4250.0 and theta[0] == 1.0)            # the down chain fails at 4250 rpm
-        return SimpleNamespace(names=["g"], g=np.array([-1.0 if ok else 0.5]), theta=theta)
+        return _fake_result(["g"], [-1.0 if ok else 0.5], theta)
 
     monkeypatch.setattr(nlp, "solve", fake_solve)
     spec = SimpleNamespace(start=None, start_high=SimpleNamespace(pack=lambda: np.array([1.0])),
@@ -137,8 +144,8 @@ def test_two_neighbour_chains_cover_a_point_one_of_them_fails(monkeypatch):
                            neighbour_max_iter=40)
     base = SimpleNamespace(retarget=lambda speeds, theta: (speeds[1], theta))
     got = {}
-    _chains(designs, spec, None, base, SimpleNamespace(jobs=1, max_iter=None),
-            lambda rpm, res, ch: got.update({rpm: (float(res.g[0]) < 0, ch)}))
+    _chains(designs, spec, None, base, 1, None, lambda rpm, res, ch: got.update({rpm: (float(res.g[0]) < 0, ch)}),
+            False)
     assert sorted(got) == sorted(designs)
     assert all(ok for ok, _ in got.values())
     assert {r for r, (_, ch) in got.items() if ch == "down chain"} == {5000.0, 4750.0, 4500.0}

@@ -25,7 +25,8 @@ from shfes_opt.sim.discrete import build_discrete
 from shfes_opt.sim.loop import LoopSettings, SampledLoop
 from shfes_opt.sim.modal_step import modal_step
 from shfes_opt.sim.reference import reference_run
-from shfes_opt.sim.result import prepare, settled_sensors, simulate
+from shfes_opt.sim.prepare import prepare, settled_sensors
+from shfes_opt.workflows.simulate import simulate
 from shfes_opt.sim.run import RunInputs, rest_state, run
 from shfes_opt.sim.scenario import load_scenario
 
@@ -223,22 +224,22 @@ def test_siso_full_speed_grows_at_the_linear_rate_and_saturates(plant, model, si
     """The paper's SISO case at 5000 rpm (Figs. 15-18): the nutation grows at the linearised loop's rate
     (+2.574 1/s at 165.3 Hz) until the tilt amplifiers saturate."""
     scen = load_scenario(ROOT / "tuning" / "fullspeed.toml")
-    res = simulate(scen, model, siso, duration_s=2.0)
-    g = res.summary["growth"]
-    lin = res.summary["linear"]["5000_rpm"]
+    res = simulate(scen, controller=siso, model=model, duration_s=2.0)
+    g = res.summary()["growth"]
+    lin = res.summary()["linear"]["5000_rpm"]
     assert lin["oscillatory_max_real_part_per_s"] == pytest.approx(2.574, abs=0.01)
     assert g["growth_rate_per_s"] == pytest.approx(lin["oscillatory_max_real_part_per_s"], rel=0.02)
     assert abs(g["frequency_hz"]) == pytest.approx(lin["frequency_hz"], rel=1e-3)
-    assert res.summary["tilt_first_voltage_saturation_s"] is not None
-    assert res.summary["channels"]["theta_x"]["saturated_fraction_window"] > 0.5
-    assert not res.summary["stable"]
+    assert res.summary()["tilt_first_voltage_saturation_s"] is not None
+    assert res.summary()["channels"]["theta_x"]["saturated_fraction_window"] > 0.5
+    assert not res.summary()["stable"]
 
 
 def test_mimo_full_speed_stays_bounded(model, tuned):
     """The tuned MIMO controller at 5000 rpm (Figs. 19-22): bounded, unsaturated, levitated."""
     scen = load_scenario(ROOT / "tuning" / "fullspeed.toml")
-    res = simulate(scen, model, tuned, duration_s=1.0)
-    s = res.summary
+    res = simulate(scen, controller=tuned, model=model, duration_s=1.0)
+    s = res.summary()
     assert s["stable"] and s["levitated"] and not s["saturated_anywhere"]
     # the imbalance: with 1x notches the rotor spins about its inertia axis, |x| = e = G / w
     assert s["vibration"]["radial_mm"] == pytest.approx(model.rotor.eccentricity_m * 1e3, rel=0.02)
@@ -270,8 +271,8 @@ def test_dropped_rotor_comes_to_rest_at_its_clearance(model, rigid_plant):
 def test_liftup_leaves_the_catcher_and_reaches_the_equilibrium(model):
     """Sec. 5.1: on the catcher for a while after switch-on, then levitated at the equilibrium gap."""
     scen = load_scenario(ROOT / "tuning" / "liftup.toml")
-    res = simulate(scen, model)
-    s = res.summary
+    res = simulate(scen, model=model)
+    s = res.summary()
     assert s["levitated"] and s["stable"]
     assert 0.5 < s["contact_s"] < scen.duration_s - 1.0
     assert abs(s["axial_position_end_mm"]) < 0.01 * model.catcher.axial_clearance_m * 1e3
@@ -340,7 +341,7 @@ def test_ramp_follows_a_schedule(tmp_path, model, tuned):
     data["structure"] = str(TUNED)
     path.write_text(json.dumps(data))
     scen = load_scenario(ROOT / "tuning" / "ramp.toml")
-    loop, inputs, _, scen = prepare(scen, model, tuned, sched, duration_s=0.05)
+    loop, inputs, scen = prepare(scen, model, tuned, sched, duration_s=0.05)
     assert inputs.theta(4500 * 2 * np.pi / 60)[names.index("tilt.p")] == pytest.approx(th_hi[names.index("tilt.p")]
                                                                                         * np.sqrt(1.2))
     assert simulate_main(["ramp", "--schedule", str(path), "--duration", "0.2", "--out", str(tmp_path / "r"),

@@ -9,7 +9,7 @@ voltage and current amplitude under runout and imbalance at most ``(1 - headroom
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -40,6 +40,11 @@ class Floors:
         return "; ".join(parts[c] for c in self.checks)
 
 
+#: The per-speed quantities a check records (:attr:`CheckResult.per_speed`).
+PER_SPEED = ("max_real_part", "exact_eddy_max_real_part", "min_damping_ratio", "sensitivity_peak",
+             "voltage_fraction", "current_fraction")
+
+
 @dataclass(frozen=True)
 class Shortfall:
     """One quantity at one speed that falls short of its floor."""
@@ -53,10 +58,15 @@ class Shortfall:
 
 @dataclass(frozen=True)
 class CheckResult:
+    """The check over a grid of speeds: the shortfalls, the worst value of each quantity, and per speed (arrays
+    over ``speeds_rpm``, NaN where not evaluated) the max real part, the least damping ratio, the largest
+    sensitivity peak and the largest voltage and current fractions of the limits."""
+
     speeds_rpm: np.ndarray
     floors: Floors
     shortfalls: tuple[Shortfall, ...]
     worst: dict
+    per_speed: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
 
     @property
     def passed(self) -> bool:
@@ -115,10 +125,23 @@ def check(cl: ClosedLoop, speeds_rpm: np.ndarray, floors: Floors, theta=None,
     worst = {"max_real_part": -np.inf, "exact_eddy_max_real_part": -np.inf, "min_damping_ratio": np.inf,
              "sensitivity_peak": np.nan, "voltage_fraction": np.nan, "current_fraction": np.nan}
     on = floors.checks
+    rows: dict[str, list[float]] = {k: [] for k in PER_SPEED}
     for rpm in speeds_rpm:
         th = theta(rpm) if callable(theta) else theta          # a gain schedule: theta as a function of speed
         m = speed_metrics(cl, rpm, th, f_cap_hz=floors.f_cap_hz, n_freq=n_freq, exact=floors.exact_eddy,
                           steady=bool({"zone", "headroom"} & set(on)))
+        rows["max_real_part"].append(m.max_real_part)
+        rows["min_damping_ratio"].append(m.min_damping_ratio)
+        rows["exact_eddy_max_real_part"].append(m.exact.max_real_part if m.exact is not None else np.nan)
+        peaks = [p.peak_abs for p in m.peaks] if m.peaks is not None else []
+        rows["sensitivity_peak"].append(max(peaks) if peaks else np.nan)
+        if m.harmonic is not None:
+            amp = m.harmonic.amplitude
+            rows["voltage_fraction"].append(float(np.max(amp["v_amp"] / v_lim)) * (1 - floors.headroom))
+            rows["current_fraction"].append(float(np.max(amp["i_coil"] / i_lim)) * (1 - floors.headroom))
+        else:
+            rows["voltage_fraction"].append(np.nan)
+            rows["current_fraction"].append(np.nan)
         worst["max_real_part"] = max(worst["max_real_part"], m.max_real_part)
         worst["min_damping_ratio"] = min(worst["min_damping_ratio"], m.min_damping_ratio)
         judge_stability = "stability" in on or "zone" in on
@@ -150,4 +173,5 @@ def check(cl: ClosedLoop, speeds_rpm: np.ndarray, floors: Floors, theta=None,
                 short.append(Shortfall(rpm, f"amplifier voltage {a} [V]", amp["v_amp"][k], v_lim[k]))
             if "headroom" in on and fi > 1:
                 short.append(Shortfall(rpm, f"amplifier current {a} [A]", amp["i_coil"][k], i_lim[k]))
-    return CheckResult(np.asarray(speeds_rpm, float), floors, tuple(short), worst)
+    return CheckResult(np.asarray(speeds_rpm, float), floors, tuple(short), worst,
+                       {k: np.asarray(v, float) for k, v in rows.items()})

@@ -19,15 +19,17 @@ import warnings
 from contextlib import contextmanager
 from typing import Any, Callable, Iterator
 
+import numpy as np
+
+from shfes_opt.inputs.params import FILE_KEY, read_input_file
 from shfes_opt.output.files import NonFiniteOutput, OutFolderError, first_nonfinite
+from shfes_opt.system.plant import build_plant
+from shfes_opt.workflows.common import MAX_OVERSPEED, claimed_model_file
 from shfes_opt.inputs.params import InputError, one_line
 
 EXIT_BAD_INPUT = 2
 EXIT_EVALUATION = 3
 
-#: Highest speed a command accepts, as a factor of the model's rated speed: overspeed tests of rotating machinery
-#: run at 115-120 % of rated (API 617, ISO 7919), and nothing in the model is meant for more.
-MAX_OVERSPEED = 1.2
 #: Most speeds in one sweep or check grid: 0 to 1.2 x 5000 rpm every 3 rpm; at about 0.1-0.2 s a speed (one
 #: linearisation, the symmetry blocks' eigenvalues and the exact-eddy count) some minutes of work.
 MAX_GRID_POINTS = 2001
@@ -124,13 +126,13 @@ def emit_text(text: str, what: str, head: str = "", tail: str = "") -> None:
 
 
 # ---- bounds on command-line values -------------------------------------------------------------------------------
-def check_speed(flag: str, rpm: float, rated_rpm: float, *, positive: bool = False) -> float:
+def check_speed(flag: str, rpm: float, rated: float, *, positive: bool = False) -> float:
     """A speed [rpm] from the command line: finite, >= 0 (> 0 with ``positive``) and at most MAX_OVERSPEED times
-    the model's rated speed."""
-    top = MAX_OVERSPEED * rated_rpm
+    the model's rated speed ``rated`` [rpm]."""
+    top = MAX_OVERSPEED * rated
     if not (math.isfinite(rpm) and (rpm > 0 if positive else rpm >= 0) and rpm <= top):
         raise UsageError(f"{flag} = {rpm!r}: must be in {'(0' if positive else '[0'}, {top:g}] rpm ({MAX_OVERSPEED:g} x "
-                         f"the model's rated {rated_rpm:g} rpm)")
+                         f"the model's rated {rated:g} rpm)")
     return rpm
 
 
@@ -147,40 +149,19 @@ def check_grid(what: str, lo: float, hi: float, step: float) -> None:
 def check_input_file(path: str) -> None:
     """Refuse an input path that is not a regular file of at most a megabyte before anything opens it (a FIFO
     would block, /dev/zero eat memory): InputError naming the file."""
-    from shfes_opt.inputs.params import read_input_file
     read_input_file(path)
 
 
 def model_file(explicit: str | None, claims: dict, owner: str) -> str:
     """The plant a command runs a controller on: ``--model`` when given, else the model the claims of the
     controller or schedule file ``owner`` name (InputError naming ``owner`` and ``claims.model`` when there is no
-    such file), else the default model."""
-    from shfes_opt.inputs.data import named_file
-    from shfes_opt.inputs.data import DEFAULT_MODEL
-    if explicit is not None:
-        return explicit
-    if "model" not in claims:
-        return str(DEFAULT_MODEL)
-    path = named_file(claims["model"])
-    if not path.is_file():
-        raise InputError(owner, "claims.model", claims["model"],
-                         f"no such model file {path} (names are relative to the data root, shfes_opt/data: models/, tuning/, results/; --model FILE overrides)")
-    return str(path)
-
-
-def rated_rpm(model) -> float:
-    """The model's rated speed [rpm]."""
-    from shfes_opt.units import RPM
-    return model.rotor.rated_speed_rad_per_s / RPM
+    such file), else the default model (:func:`shfes_opt.workflows.common.claimed_model_file`)."""
+    return str(claimed_model_file(explicit, claims, owner))
 
 
 def build_plant_checked(model):
     """``build_plant`` at the edge: a ValueError of the model's own checks (e.g. no eddy-fit order meets the
     file's error bounds) is bad input (exit 2, naming the file); any numerical failure is exit 3."""
-    import numpy as np
-
-    from shfes_opt.inputs.params import FILE_KEY
-    from shfes_opt.system.plant import build_plant
     with stage("building the plant"):
         try:
             return build_plant(model)

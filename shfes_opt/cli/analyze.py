@@ -1,21 +1,26 @@
 """``shfes-analyze``: analysis of the open-loop plant, or of the closed loop with a controller, at one speed
-or over a sweep of speeds."""
+or over a sweep of speeds. A shell over :func:`shfes_opt.analyze` and :func:`shfes_opt.sweep`."""
 
 from __future__ import annotations
 
 import argparse
 import math
 import sys
-from pathlib import Path
 
 import numpy as np
 
-from shfes_opt.inputs.data import DEFAULT_MODEL, record_name
-from shfes_opt.inputs.model import (AMPLIFIER_OPTIONS, EDDY_OPTIONS, HOUSING_OPTIONS, MAX_EDDY_ORDER,
-                             SENSOR_OPTIONS)
+from shfes_opt.analysis.check import speed_grid
 from shfes_opt.cli import (MAX_GRID_POINTS, MAX_OVERSPEED, Parser, UsageError, build_plant_checked, check_grid,
-                           check_speed, emit_json, emit_text, model_file, rated_rpm, run, stage)
-from shfes_opt.output.files import locked_out_folder
+                           check_speed, emit_json, emit_text, model_file, run, stage)
+from shfes_opt.control.controller import load_controller
+from shfes_opt.inputs.data import DEFAULT_MODEL, record_name
+from shfes_opt.inputs.model import (AMPLIFIER_OPTIONS, EDDY_OPTIONS, HOUSING_OPTIONS, MAX_EDDY_ORDER, SENSOR_OPTIONS,
+                                    load_model)
+from shfes_opt.numerics.parallel import single_blas_thread
+from shfes_opt.output.files import locked_out_folder, write_folder
+from shfes_opt.tuning.schedule import load_schedule
+from shfes_opt.workflows.analyze import analyze, sweep
+from shfes_opt.workflows.common import rated_rpm
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -47,7 +52,6 @@ def _parser() -> argparse.ArgumentParser:
 def parse_sweep(text: str, rated: float | None = None) -> np.ndarray:
     """``FROM:TO:STEP`` [rpm] into the speeds, ends included (at most MAX_GRID_POINTS; with ``rated`` [rpm],
     TO at most MAX_OVERSPEED times it)."""
-    from shfes_opt.analysis.check import speed_grid
     try:
         a, b, step = (float(v) for v in text.split(":"))
     except ValueError:
@@ -58,21 +62,6 @@ def parse_sweep(text: str, rated: float | None = None) -> np.ndarray:
         check_speed("--sweep TO", b, rated)
     check_grid(f"--sweep = {text!r}", a, b, step)
     return speed_grid(a, b, step)
-
-
-def load_inputs(args, overrides: dict):
-    """Controller or schedule, and the model (``--model``, else the one their claims name; with option
-    overrides); InputError on a bad file. Returns (model, controller, schedule or None)."""
-    from shfes_opt.control.controller import load_controller
-    from shfes_opt.inputs.model import load_model
-    from shfes_opt.tuning.schedule import load_schedule
-    controller = load_controller(args.controller) if args.controller else None
-    sched = load_schedule(args.schedule) if args.schedule else None
-    owner = sched or controller
-    model = load_model(model_file(args.model, owner.claims if owner else {}, args.schedule or args.controller))
-    if overrides:
-        model = model.with_options(**overrides)
-    return model, controller, sched
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -92,48 +81,41 @@ def _main(args) -> int:
         raise UsageError(f"--eddy-order = {args.eddy_order}: must be in 1..{MAX_EDDY_ORDER}")
     if args.schedule and args.sweep:
         raise UsageError("--sweep takes --controller, not --schedule (shfes-check FILE checks a schedule)")
-    model, controller, sched = load_inputs(args, overrides)
+    controller = load_controller(args.controller) if args.controller else None
+    sched = load_schedule(args.schedule) if args.schedule else None
+    owner = sched or controller
+    model = load_model(model_file(args.model, owner.claims if owner else {}, args.schedule or args.controller))
+    if overrides:
+        model = model.with_options(**overrides)
     rated = rated_rpm(model)
     check_speed("--speed", args.speed, rated)
     if args.sweep:
         parse_sweep(args.sweep, rated)
-    theta = None
-    if sched is not None:
-        controller = sched.structure
-        with stage("interpolating the schedule"):
-            theta = sched.theta(args.speed)
     if args.eddy_order is not None:
         try:
             model = model.with_eddy_order(args.eddy_order)
         except ValueError as exc:  # e.g. --eddy-order above what the model's n_samples can fit
             raise UsageError(f"{model.path}: {exc}") from None
-    from shfes_opt.numerics.parallel import single_blas_thread
     if speeds is not None:
         with locked_out_folder(args.out), single_blas_thread():
-            return _run(args, model, controller, speeds, theta)
+            return _run(args, model, controller, speeds, sched)
     with single_blas_thread():
-        return _run(args, model, controller, speeds, theta)
+        return _run(args, model, controller, speeds, sched)
 
 
-def _run(args, model, controller, speeds, theta=None) -> int:
-    from shfes_opt.inputs.data import record_name
+def _run(args, model, controller, speeds, sched=None) -> int:
     plant = build_plant_checked(model)
     if args.open_loop:
-        from shfes_opt.system.openloop import open_loop_report
         with stage(f"open-loop analysis at {args.speed:g} rpm"):
-            report = open_loop_report(plant, args.speed)
-            out = report.to_json() if args.json else report.to_text()
+            report = analyze(speed_rpm=args.speed, model=model, plant=plant)
+            out = report.summary() if args.json else report.to_text()
         emit_json(out, "open-loop report") if args.json else emit_text(out, "open-loop report")
         return 0
-
-    from shfes_opt.analysis.metrics import analyze
-    from shfes_opt.system.closedloop import build_closed_loop
-    with stage("building the closed loop"):
-        cl = build_closed_loop(plant, controller)
     if speeds is not None:
-        from shfes_opt.analysis.sweep import run_sweep
         with stage(f"sweep over {len(speeds)} speeds {speeds[0]:g}..{speeds[-1]:g} rpm"):
-            summary = run_sweep(cl, speeds, Path(args.out))
+            result = sweep(controller, speeds, model=model, plant=plant)
+            write_folder(args.out, result.files())
+            summary = result.summary()
         if args.json:
             emit_json(summary, "sweep summary")
         else:
@@ -144,17 +126,12 @@ def _run(args, model, controller, speeds, theta=None) -> int:
                       f"{summary['worst_min_damping_speed_rpm']:g} rpm;", "sweep summary", tail=f" files in {args.out}")
         return 0
     with stage(f"closed-loop analysis at {args.speed:g} rpm"):
-        result = analyze(cl, args.speed, theta)
-        if args.json:
-            out = result.to_json()
-            out["controller"] = {"name": controller.name, "path": record_name(controller.path),
-                                 "sha256": controller.sha256}
-            out["model"] = {"name": model.name, "path": record_name(model.path), "sha256": model.sha256}
-        else:
-            head = (f"model {model.name} ({record_name(model.path)}); controller {controller.name} "
-                    f"({record_name(controller.path)})\n")
-            text = result.to_text()
-    emit_json(out, "closed-loop report") if args.json else emit_text(text, "closed-loop report", head=head)
+        result = analyze(controller if sched is None else None, args.speed, schedule=sched, model=model, plant=plant)
+        out = result.summary() if args.json else result.analysis.to_text()
+    if args.json:
+        emit_json(out, "closed-loop report")
+    else:
+        emit_text(out, "closed-loop report", head=result.heading())
     return 0
 
 

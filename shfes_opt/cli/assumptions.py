@@ -1,14 +1,17 @@
 """``python -m shfes_opt.cli.assumptions [MODEL]``: print a model's assumed values as a Markdown table.
 
-The README's assumption table is this command's output for the default model (a test keeps them in step).
+docs/assumptions.md's table is this command's output for the default model (a test keeps them in step).
 """
 
 from __future__ import annotations
 
 import sys
 
+from shfes_opt.cli import run
+from shfes_opt.control.controller import load_controller
 from shfes_opt.inputs.data import DEFAULT_MODEL
 from shfes_opt.inputs.model import load_model
+from shfes_opt.tuning.spec import load_spec
 
 
 def assumption_table(path: str = str(DEFAULT_MODEL)) -> str:
@@ -18,13 +21,11 @@ def assumption_table(path: str = str(DEFAULT_MODEL)) -> str:
 
 def controller_assumption_table(path: str) -> str:
     """Markdown table of every ``assumed`` entry of a controller file (the digital implementation)."""
-    from shfes_opt.control.controller import load_controller
     return _table([p for p in load_controller(path).provenance if p.kind == "assumed"])
 
 
 def spec_assumption_table(path: str) -> str:
     """Markdown table of every ``assumed`` entry of a tuning specification."""
-    from shfes_opt.tuning.spec import load_spec
     return _table([p for p in load_spec(path).provenance if p.kind == "assumed"])
 
 
@@ -41,7 +42,6 @@ def _table(entries: list) -> str:
 def main(argv: list[str] | None = None) -> int:
     """``assumptions [MODEL]`` prints the model's table; ``--controller FILE`` a controller's; ``--spec FILE``
     a tuning specification's."""
-    from shfes_opt.cli import run
     args = sys.argv[1:] if argv is None else argv
 
     def body() -> int:

@@ -4,6 +4,8 @@ Exit status: 0 when every speed meets every floor, 1 with a table of the speeds 
 a bad file or argument, 3 when the model could not be evaluated. With ``--claimed`` the range and floors come from
 the controller file's ``[claims]`` table (what the file says it passes); CI runs that on every committed controller
 that has one. The plant is the model the claims name, with or without ``--claimed`` (``--model`` overrides).
+
+The command is a shell over :func:`shfes_opt.check`.
 """
 
 from __future__ import annotations
@@ -11,14 +13,14 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import time
 
 from shfes_opt.cli import (MAX_GRID_POINTS, MAX_OVERSPEED, Parser, UsageError, build_plant_checked, check_grid,
-                           check_input_file, check_speed, emit_text, model_file, rated_rpm, run, stage)
-from shfes_opt.inputs.data import record_name
-from shfes_opt.inputs.data import DEFAULT_MODEL
-from shfes_opt.inputs.model import MAX_EDDY_ORDER
+                           check_input_file, check_speed, emit_text, run, stage)
+from shfes_opt.inputs.data import DEFAULT_MODEL, record_name
+from shfes_opt.inputs.model import MAX_EDDY_ORDER, load_model
 from shfes_opt.numerics.parallel import single_blas_thread
+from shfes_opt.workflows.check import NoClaims, plan_check, run_check
+from shfes_opt.workflows.common import rated_rpm
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -53,9 +55,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(args) -> int:
-    from shfes_opt.analysis.check import Floors, check, speed_grid
-    from shfes_opt.system.closedloop import build_closed_loop
-    from shfes_opt.inputs.model import load_model
     if not (math.isfinite(args.step) and 0 < args.step <= 10.0):
         raise UsageError(f"--step = {args.step!r}: must be in (0, 10] rpm (the check sweeps densely)")
     for flag, v in (("--from", args.from_rpm), ("--to", args.to_rpm), ("--min-damping", args.min_damping),
@@ -78,63 +77,49 @@ def _main(args) -> int:
             models[name] = model
         return models[name]
 
-    jobs = []
+    plans = []
     for f in args.files:
         check_input_file(f)
-        c, theta = _load(f)
-        claims = c.claims if args.claimed else {}
-        if args.claimed and not claims:
-            raise UsageError(f"{c.path}: --claimed but the file has no [claims] table")
-        model_name = model_file(args.model, c.claims, c.path)
-        rated = rated_rpm(model_of(model_name))
-        get = lambda key, default: (getattr(args, key) if getattr(args, key) is not None  # noqa: E731
-                                    else claims.get(key, default))
-        lo, hi = get("from_rpm", 2500.0), get("to_rpm", 5000.0)
-        floors = Floors(min_damping=get("min_damping", Floors.min_damping), zone=get("zone", Floors.zone),
-                        headroom=get("headroom", Floors.headroom), exact_eddy=args.exact_eddy,
-                        checks=claims.get("floors", Floors.checks))
+        try:
+            plan = plan_check(f, args.from_rpm, args.to_rpm, args.step, model=args.model,
+                              min_damping=args.min_damping, zone=args.zone, headroom=args.headroom,
+                              claimed=args.claimed, exact_eddy=args.exact_eddy)
+        except NoClaims as exc:
+            raise UsageError(f"{exc.path}: --claimed but the file has no [claims] table") from None
+        path, lo, hi, floors = plan.controller.path, plan.from_rpm, plan.to_rpm, plan.floors
+        name = str(plan.model_file)
+        rated = rated_rpm(model_of(name))
         if not (0 <= lo <= hi) or not (0 <= floors.headroom < 1) or not (0 <= floors.min_damping < 1):
-            raise UsageError(f"{c.path}: range {lo:g}..{hi:g} rpm, min damping {floors.min_damping:g} or "
+            raise UsageError(f"{path}: range {lo:g}..{hi:g} rpm, min damping {floors.min_damping:g} or "
                              f"headroom {floors.headroom:g} out of bounds")
-        check_speed("--to" if args.to_rpm is not None else f"{c.path}: claims.to_rpm" if "to_rpm" in claims
+        claims = plan.controller.claims if args.claimed else {}
+        check_speed("--to" if args.to_rpm is not None else f"{path}: claims.to_rpm" if "to_rpm" in claims
                     else "--to (default)", hi, rated)
-        check_grid(f"{c.path}: range", lo, hi, args.step)
-        jobs.append((c, speed_grid(lo, hi, args.step), floors, theta, model_name))
+        check_grid(f"{path}: range", lo, hi, args.step)
+        plans.append((plan, name))
     plants = {name: build_plant_checked(model) for name, model in models.items()}
     status = 0
-    for c, speeds, floors, theta, model_name in jobs:
-        plant = plants[model_name]
-        t0 = time.perf_counter()
-        with stage(f"checking {c.path} over {speeds[0]:g}..{speeds[-1]:g} rpm"), single_blas_thread():
-            result = check(build_closed_loop(plant, c), speeds, floors, theta=theta)
-        exact = (f" (exact eddy {result.worst['exact_eddy_max_real_part']:.4g})" if floors.exact_eddy else "")
-        body = (f"{speeds.size} speeds {speeds[0]:g}..{speeds[-1]:g} rpm on {record_name(model_name)}; floors: "
+    for plan, name in plans:
+        speeds, path = plan.speeds_rpm, plan.controller.path
+        with stage(f"checking {path} over {speeds[0]:g}..{speeds[-1]:g} rpm"), single_blas_thread():
+            report = run_check(plan, models[name], plants[name])
+        worst, floors = report.worst, plan.floors
+        exact = (f" (exact eddy {worst['exact_eddy_max_real_part']:.4g})" if floors.exact_eddy else "")
+        body = (f"{speeds.size} speeds {speeds[0]:g}..{speeds[-1]:g} rpm on {record_name(name)}; floors: "
                 f"{floors.describe()}"
-                f"{' (claimed)' if args.claimed else ''}; {time.perf_counter() - t0:.1f} s; worst: max Re "
-                f"{result.worst['max_real_part']:.4g}{exact} 1/s, damping {result.worst['min_damping_ratio']:.4g}, "
-                f"sensitivity {_num(result.worst['sensitivity_peak'], '.3f')}, voltage "
-                f"{_num(result.worst['voltage_fraction'], '.2f')} and current "
-                f"{_num(result.worst['current_fraction'], '.2f')} of the limits")
-        emit_text(body, f"checking {c.path}", head=f"{c.path}: ")
-        if result.passed:
+                f"{' (claimed)' if args.claimed else ''}; {report.wall_s:.1f} s; worst: max Re "
+                f"{worst['max_real_part']:.4g}{exact} 1/s, damping {worst['min_damping_ratio']:.4g}, "
+                f"sensitivity {_num(worst['sensitivity_peak'], '.3f')}, voltage "
+                f"{_num(worst['voltage_fraction'], '.2f')} and current "
+                f"{_num(worst['current_fraction'], '.2f')} of the limits")
+        emit_text(body, f"checking {path}", head=f"{path}: ")
+        if report.passed:
             print("PASS")
         else:
-            print(result.table())
+            print(report.table())
             print("FAIL")
             status = 1
     return status
-
-
-def _load(path: str):
-    """A controller file, or a gain schedule (``schedule.json``): (controller, theta or a function of speed)."""
-    import dataclasses
-    from shfes_opt.control.controller import load_controller
-    from shfes_opt.tuning.schedule import load_schedule
-    if path.endswith(".json"):
-        sched = load_schedule(path)
-        structure = dataclasses.replace(sched.structure, path=path, claims=sched.claims)
-        return structure, sched.theta
-    return load_controller(path), None
 
 
 def _num(x: float, fmt: str) -> str:

@@ -15,6 +15,8 @@ amplifier saturation solved exactly per coil and the contact held over each step
 reference. A summary line goes to stdout; a progress bar to stderr (``--quiet`` silences it).
 
 Exit status: 0 written; 2 bad input (one line naming the file, key and value); 3 the run diverged.
+
+The command is a shell over :func:`shfes_opt.simulate`.
 """
 
 from __future__ import annotations
@@ -22,19 +24,19 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from pathlib import Path
 
-from shfes_opt.cli import model_file
-from shfes_opt.output.files import locked_out_folder
-from shfes_opt.inputs.data import DATA, DEFAULT_MODEL, record_name
-
-TUNING = DATA / "tuning"
+from shfes_opt.inputs.data import DEFAULT_MODEL, record_name
+from shfes_opt.inputs.params import InputError
+from shfes_opt.numerics.parallel import single_blas_thread
+from shfes_opt.output.files import locked_out_folder, write_folder
+from shfes_opt.sim.scenario import load_scenario
+from shfes_opt.workflows.simulate import scenario_file, simulate
 
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="shfes-simulate", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("scenario", help="scenario file, or liftup | fullspeed | ramp (tuning/NAME.toml)")
+    p.add_argument("scenario", help="scenario file, or liftup | fullspeed | ramp (the shipped tuning/NAME.toml)")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--controller", help="controller file (default: the scenario's)")
     g.add_argument("--schedule", help="gain schedule (schedule.json): gains interpolated at the speed")
@@ -52,17 +54,9 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _scenario_path(name: str) -> Path:
-    p = Path(name)
-    if not p.suffix and not p.exists() and (TUNING / f"{name}.toml").is_file():
-        return TUNING / f"{name}.toml"
-    return p
-
-
 def main(argv: list[str] | None = None) -> int:
     """Run ``shfes-simulate``; returns the exit status."""
     args = _parser().parse_args(argv)
-    from shfes_opt.inputs.params import InputError
     try:
         return _main(args)
     except (InputError, ValueError) as exc:
@@ -74,14 +68,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(args) -> int:
-    from shfes_opt.control.controller import load_controller
-    from shfes_opt.inputs.model import load_model
-    from shfes_opt.numerics.parallel import single_blas_thread
-    from shfes_opt.sim.loop import LoopSettings
-    from shfes_opt.sim.result import simulate
-    from shfes_opt.sim.scenario import load_scenario
-    from shfes_opt.tuning.schedule import load_schedule
-
     if args.duration is not None and not (math.isfinite(args.duration) and 0 < args.duration <= 600):
         raise ValueError(f"--duration = {args.duration!r}: must be in (0, 600] s")
     if not 1 <= args.substeps <= 64:
@@ -91,31 +77,18 @@ def _main(args) -> int:
     if not (math.isfinite(args.rtol) and 1e-14 <= args.rtol <= 1e-2):
         raise ValueError(f"--rtol = {args.rtol!r}: must be in [1e-14, 1e-2]")
     out_folder = locked_out_folder(args.out)     # refuses an unusable --out before anything is read
-    scenario = load_scenario(_scenario_path(args.scenario))
-    schedule, schedule_path, controller = None, "", None
-    sched = args.schedule or (scenario.resolve(scenario.schedule) if scenario.schedule and not args.controller
-                              else None)
-    if sched:
-        if scenario.kind != "ramp" and args.schedule:
-            print("shfes-simulate: note: a schedule on a constant-speed scenario uses its gains at that speed",
-                  file=sys.stderr)
-        schedule, schedule_path = load_schedule(sched), str(sched)
-        controller = schedule.structure
-    else:
-        controller = load_controller(args.controller or scenario.resolve(scenario.controller))
-    owner = schedule or controller
-    model = load_model(model_file(args.model, owner.claims, schedule_path or controller.path))
-    settings = LoopSettings(substeps=args.substeps, jit=not args.no_jit)
+    scenario = load_scenario(scenario_file(args.scenario))
+    if args.schedule and scenario.kind != "ramp":
+        print("shfes-simulate: note: a schedule on a constant-speed scenario uses its gains at that speed",
+              file=sys.stderr)
+    if args.method == "cvodes" and scenario.kind == "ramp":
+        raise ValueError(f"--method cvodes: {scenario.path} is a speed ramp; the reference runs constant speeds")
     with out_folder as out, single_blas_thread():
-        if args.method == "cvodes":
-            result = _reference(scenario, model, controller, schedule, schedule_path, args)
-        else:
-            result = simulate(scenario, model, controller, schedule, schedule_path, args.duration, settings,
-                              progress=not args.quiet)
-        result.summary["method"] = {"name": args.method, "substeps": args.substeps,
-                                    "rtol": args.rtol if args.method == "cvodes" else None}
-        result.save(out, decimate=args.decimate, csv=args.csv)
-    s = result.summary
+        result = simulate(scenario, controller=args.controller, schedule=args.schedule, model=args.model,
+                          duration_s=args.duration, method=args.method, substeps=args.substeps, rtol=args.rtol,
+                          jit=not args.no_jit, progress=not args.quiet)
+        write_folder(out, result.files(decimate=args.decimate, csv=args.csv))
+    s = result.summary()
     vib = s["vibration"]
     print(f"{scenario.name} ({result.controller.name}): stable {str(s['stable']).lower()}, levitated "
           f"{str(s['levitated']).lower()}; vibration axial {vib['axial_mm']:.3g} mm, radial {vib['radial_mm']:.3g} mm, "
@@ -123,20 +96,6 @@ def _main(args) -> int:
           + ", ".join(f"{k} {c['amplifier_voltage_pkpk_v']:.3g} V" for k, c in s["channels"].items())
           + f"; contact {s['contact_s']:.3g} s; {s['realtime_factor']:.3g}x real time -> {out}")
     return 0
-
-
-def _reference(scenario, model, controller, schedule, schedule_path, args):
-    """The CVODES reference run of a constant-speed scenario."""
-    from shfes_opt.sim.reference import reference_run
-    from shfes_opt.sim.result import SimulationResult, linear_verdict, prepare
-    from shfes_opt.sim.summary import summarise
-    if scenario.kind == "ramp":
-        raise ValueError(f"--method cvodes: {scenario.path} is a speed ramp; the reference runs constant speeds")
-    loop, inputs, z_end, scenario = prepare(scenario, model, controller, schedule, args.duration)
-    ts = reference_run(loop, inputs, rtol=args.rtol, atol=args.rtol * 1e-6)
-    w = float(ts.omega[0])
-    lin = {f"{w * 60 / 6.283185307179586:.0f}_rpm": linear_verdict(loop, w)}
-    return SimulationResult(scenario, model, controller, schedule_path, ts, summarise(ts, scenario, loop, z_end, lin))
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -9,7 +9,6 @@ NaN, wrong types and non-physical values are refused with a :class:`~shfes_opt.i
 from __future__ import annotations
 
 import dataclasses
-import json
 import typing
 from dataclasses import dataclass
 from pathlib import Path
@@ -135,11 +134,6 @@ class ModelParams:
         out["provenance"] = [dataclasses.asdict(p) for p in self.provenance]
         out["path"] = record_name(self.path)
         return out
-
-    def save_resolved(self, path: str | Path) -> None:
-        """Write :meth:`resolved` as JSON (atomically)."""
-        from shfes_opt.output.files import write_text_atomic
-        write_text_atomic(path, json.dumps(self.resolved(), indent=2, default=float))
 
 
 def _read_dataclass(sec: Section, cls: type, *, overrides: dict | None = None, nonnegative: tuple[str, ...] = (),

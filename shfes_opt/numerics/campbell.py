@@ -279,23 +279,15 @@ class CampbellSweep:
             )
         return rows
 
-    def save(self, folder: str | os.PathLike, *, f_max_hz: float | None = None) -> dict[str, Path]:
-        """Write ``campbell.csv``, ``campbell.json`` and ``campbell.npz`` into ``folder``, atomically.
+    def files(self, *, f_max_hz: float | None = None) -> dict[str, bytes]:
+        """``campbell.csv``, ``campbell.json`` and ``campbell.npz`` as name -> bytes.
 
         The CSV has one row per speed per eigenvalue with positive imaginary part and frequency at
         most ``f_max_hz`` [Hz] (all if None); columns ``speed_rpm`` [rpm], ``re`` [1/s], ``im``
         [rad/s], ``f_hz`` [Hz], ``zeta`` [-], ``whirl``. The JSON holds the metadata and a summary
         per speed over all eigenvalues (real ones included) below the cap. The NPZ holds the full
-        arrays, for :meth:`load`. Each file is written to a temporary file in ``folder`` and moved
-        into place with ``os.replace``, so a reader never sees a partial file.
-
-        Returns
-        -------
-        dict
-            ``{"csv": path, "json": path, "npz": path}``.
+        arrays, for :meth:`load`.
         """
-        out = Path(folder)
-        out.mkdir(parents=True, exist_ok=True)
         keep = self._mask(f_max_hz, positive_only=True)
         zeta = self.damping_ratios
         buf = io.StringIO()
@@ -326,10 +318,22 @@ class CampbellSweep:
         }
         npz = io.BytesIO()
         np.savez(npz, speeds_rpm=self.speeds_rpm, eigenvalues=self.eigenvalues, whirl=self.whirl)
-        paths = {"csv": out / _CSV_NAME, "json": out / _JSON_NAME, "npz": out / _NPZ_NAME}
-        write_bytes_atomic(paths["npz"], npz.getvalue())
-        write_bytes_atomic(paths["csv"], buf.getvalue().encode())
-        write_bytes_atomic(paths["json"], (json.dumps(_jsonable(doc), indent=2, allow_nan=False) + "\n").encode())
+        return {_CSV_NAME: buf.getvalue().encode(), _NPZ_NAME: npz.getvalue(),
+                _JSON_NAME: (json.dumps(_jsonable(doc), indent=2, allow_nan=False) + "\n").encode()}
+
+    def save(self, folder: str | os.PathLike, *, f_max_hz: float | None = None) -> dict[str, Path]:
+        """Write :meth:`files` into ``folder``, each file atomically (a reader never sees a partial file).
+
+        Returns
+        -------
+        dict
+            ``{"csv": path, "json": path, "npz": path}``.
+        """
+        out = Path(folder)
+        paths = {}
+        for name, blob in self.files(f_max_hz=f_max_hz).items():
+            write_bytes_atomic(out / name, blob)
+            paths[name.rsplit(".", 1)[1]] = out / name
         return paths
 
     @classmethod

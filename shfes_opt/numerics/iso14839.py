@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 from types import MappingProxyType
 
-__all__ = ["ZONE_LIMITS", "zone", "zone_limit", "zone_at_most"]
+__all__ = ["ZONE_LIMITS", "zone", "zone_limit", "zone_at_most", "zone_of_limit"]
 
 #: Exclusive upper bound of |S|_peak for each zone (D is unbounded).
 ZONE_LIMITS = MappingProxyType({"A": 3.0, "B": 4.0, "C": 5.0, "D": math.inf})
@@ -73,3 +73,11 @@ def zone_at_most(peak_abs: float, letter: str) -> bool:
     value = _check_peak(peak_abs)
     key = _check_letter(letter)
     return key == "D" or value < ZONE_LIMITS[key]
+
+
+def zone_of_limit(peak_limit: float) -> str:
+    """The zone a design bound ``|S|_peak <= peak_limit`` [-] aims at: the best zone whose (exclusive) limit the
+    bound does not exceed, e.g. ``"A"`` for 3.0 (the zone-A limit itself). A design exactly at the bound is in
+    the next zone by :func:`zone`; the check that follows a design judges it by :func:`zone_at_most` and refuses it."""
+    value = _check_peak(peak_limit)
+    return next(letter for letter in _ORDER if value <= ZONE_LIMITS[letter])

@@ -4,7 +4,9 @@ one or the new one, never a mixture, and has one writer at a time; NaN and infin
 - :func:`json_bytes`, :func:`csv_bytes`, :func:`png_bytes`: the one JSON encoder (numpy numbers and arrays as
   JSON numbers and lists, NaN refused), CSV from rows, PNG from a matplotlib figure;
 - :func:`save_folder`: a result object's files (name -> bytes) written as a folder under the folder's lock
-  (:class:`locked_out_folder`) and swapped in whole (:class:`building_folder`).
+  (:class:`locked_out_folder`) and swapped in whole (:func:`write_folder`, :class:`building_folder`); the commands
+  hold the lock for their whole run (a second writer is refused before anything is computed) and write with
+  :func:`write_folder` under it.
 """
 
 from __future__ import annotations
@@ -62,11 +64,6 @@ def png_bytes(fig, dpi: int) -> bytes:
     return buf.getvalue()
 
 
-def write_text_atomic(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file in the same folder and an atomic rename."""
-    write_bytes_atomic(path, text.encode("utf-8"))
-
-
 def write_bytes_atomic(path: str | Path, blob: bytes) -> None:
     """Write ``blob`` to ``path`` atomically (temporary file, fsync, rename)."""
     target = Path(path)
@@ -116,10 +113,6 @@ def check_out_folder(target: str | Path) -> Path:
     return t
 
 
-#: The result folders this process holds the lock of, and how many times (a lock is taken once per process).
-_HELD: dict[str, int] = {}
-
-
 class locked_out_folder:
     """Context manager: check ``target`` (:func:`check_out_folder`), create its parent and hold an exclusive lock
     (``.NAME.lock`` beside it) for the whole run, so that a second writer into the same folder is refused at once
@@ -128,12 +121,13 @@ class locked_out_folder:
     def __init__(self, target: str | Path) -> None:
         self.target = check_out_folder(target)
         self._lock = None
-        self._key = str(self.target.absolute())
 
     def __enter__(self) -> Path:
-        if self._key in _HELD:              # this process holds it already (a command around a result's save)
-            _HELD[self._key] += 1
-            return self.target
+        parent = self.target.absolute().parent
+        self._made = []                     # the folders this run creates for the lock, removed if left empty
+        while not parent.exists():
+            self._made.append(parent)
+            parent = parent.parent
         try:
             self.target.parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
@@ -149,24 +143,25 @@ class locked_out_folder:
             raise OutFolderError(f"--out = {self.target}: cannot lock {_lock_path(self.target)}: "
                                  f"{exc.strerror or exc}") from None
         self._lock = lock
-        _HELD[self._key] = 1
         _remove_leftovers(self.target)
         return self.target
 
     def __exit__(self, *exc) -> None:
         if self._lock is None:
-            _HELD[self._key] -= 1
             return
-        del _HELD[self._key]
-        if self._lock is not None:
-            # the lock file goes while it is still held (filelock re-checks the inode after locking, so a peer
-            # that opened the old file retries on a new one): nothing of the run is left beside the folder
+        # the lock file goes while it is still held (filelock re-checks the inode after locking, so a peer
+        # that opened the old file retries on a new one): nothing of the run is left beside the folder
+        try:
+            os.unlink(_lock_path(self.target))
+        except OSError:
+            pass
+        self._lock.release()
+        self._lock = None
+        for folder in self._made:           # a run that wrote nothing leaves no empty folders behind
             try:
-                os.unlink(_lock_path(self.target))
+                folder.rmdir()
             except OSError:
-                pass
-            self._lock.release()
-            self._lock = None
+                break
 
 
 _TMP_TAG = ".tmp-"
@@ -266,8 +261,9 @@ def write_folder(target: str | Path, files: dict[str, bytes]) -> None:
 
 
 def save_folder(target: str | Path, files: dict[str, bytes]) -> Path:
-    """Write a result object's ``files`` as the folder ``target``: under its lock (:class:`locked_out_folder`,
-    a no-op where this process holds it), whole or not at all (:func:`write_folder`). Returns the folder."""
+    """Write a result object's ``files`` as the folder ``target``: under its lock (:class:`locked_out_folder`:
+    another writer of the folder is refused), whole or not at all (:func:`write_folder`). Returns the folder. A
+    command that holds the lock for its whole run writes with :func:`write_folder` under it instead."""
     with locked_out_folder(target) as out:
         write_folder(out, files)
     return Path(out)

@@ -26,7 +26,10 @@ import numpy as np
 from scipy.optimize import minimize
 
 from shfes_opt.components.bearing import AXIS_NAMES
+from shfes_opt.components.housing_modes import static_sag
+from shfes_opt.sim.loop import SampledLoop
 from shfes_opt.sim.run import TimeSeries
+from shfes_opt.system.closedloop import build_closed_loop
 from shfes_opt.units import to_rpm
 
 GROWTH_TOL = 1.05
@@ -42,8 +45,9 @@ def _window(ts: TimeSeries, revolutions: float, window_s: float) -> tuple[slice,
     return slice(n_total - n, n_total), slice(n_total - 2 * n, n_total - n)
 
 
-def _peaks(q: np.ndarray, z_target: float) -> dict:
-    return {"axial_mm": float(np.max(np.abs(q[:, 4] - z_target)) * 1e3),
+def _peaks(q: np.ndarray) -> dict:
+    """Vibration peaks about the equilibrium (every scenario's end target)."""
+    return {"axial_mm": float(np.max(np.abs(q[:, 4])) * 1e3),
             "radial_mm": float(np.max(np.abs(q[:, 2:4])) * 1e3),
             "tilt_mdeg": float(np.degrees(np.max(np.hypot(q[:, 0], q[:, 1]))) * 1e3)}
 
@@ -83,13 +87,13 @@ def growth_fit(ts: TimeSeries, lam0: complex, t_from: float, t_to: float, harmon
             "relative_residual": float(best.fun / np.linalg.norm(phi))}
 
 
-def summarise(ts: TimeSeries, scenario, loop, z_target_end: float = 0.0, linear: dict | None = None) -> dict:
+def summarise(ts: TimeSeries, scenario, loop, linear: dict | None = None) -> dict:
     """The summary of a run (see the module docstring); ``linear`` adds the linear model's verdict."""
     catcher = loop.catcher
     win, prev = _window(ts, scenario.evaluation_revolutions, scenario.evaluation_window_s)
     q = ts["q_rotor"]
-    vib = _peaks(q[win], z_target_end)
-    vib_prev = _peaks(q[prev], z_target_end)
+    vib = _peaks(q[win])
+    vib_prev = _peaks(q[prev])
     contact = np.any(ts["f_contact"] != 0, axis=1)
     dt = float(ts.t[1] - ts.t[0])
     ch = loop.channels
@@ -112,7 +116,8 @@ def summarise(ts: TimeSeries, scenario, loop, z_target_end: float = 0.0, linear:
                           "saturated_fraction_window": float(np.mean(sat[win, k])),
                           "voltage_limit_v": ch[k].voltage_limit_v, "current_limit_a": ch[k].current_limit_a}
     z_end = float(np.mean(q[win, 4]))
-    levitated = bool(not np.any(contact[win]) and abs(z_end - z_target_end) < 0.05 * catcher.axial_clearance_m)
+    # every scenario ends at the equilibrium gap (z = 0): levitated means there, off the catcher
+    levitated = bool(not np.any(contact[win]) and abs(z_end) < 0.05 * catcher.axial_clearance_m)
     floor = {"axial_mm": 1e-6 * catcher.axial_clearance_m * 1e3, "radial_mm": 1e-6 * catcher.radial_clearance_m * 1e3,
              "tilt_mdeg": 1e-6 * np.degrees(catcher.axial_clearance_m / catcher.ring_radius_m) * 1e3}
     growing = [k for k in vib if vib[k] > GROWTH_TOL * vib_prev[k] and vib[k] > floor[k]]
@@ -129,7 +134,7 @@ def summarise(ts: TimeSeries, scenario, loop, z_target_end: float = 0.0, linear:
         "evaluation_window_s": [float(ts.t[win.start]), float(ts.t[-1] + dt)],
         "stable": stable, "levitated": levitated, "growing": growing, "saturated_in_window": saturated_window,
         "channels": channels,
-        "vibration": vib, "vibration_previous_window": vib_prev, "vibration_run_peak": _peaks(q, z_target_end),
+        "vibration": vib, "vibration_previous_window": vib_prev, "vibration_run_peak": _peaks(q),
         "saturated_anywhere": bool(np.any(sat)),
         "axial_position_end_mm": z_end * 1e3,
         "stator_sag_mm": sag_end * 1e3, "stator_static_sag_mm": sag0 * 1e3,
@@ -152,8 +157,20 @@ def loop_static_sag(loop) -> float:
     """The stator's static sag at the bearing under the flywheel's weight [m] (Sec. 5.1), which the plant's
     deviation coordinates leave out; 0 for a rigid housing. The reduced housing keeps the static compliance
     exactly, so the full model's sag is the loop's."""
-    from shfes_opt.components.housing_modes import static_sag
     plant = loop.plant
     if plant.layout["housing_q"].stop == plant.layout["housing_q"].start:
         return 0.0
     return static_sag(plant.housing_model, plant.model.rotor.weight_n)
+
+
+def linear_verdict(loop: SampledLoop, omega: float, theta: np.ndarray | None = None) -> dict:
+    """The linearised continuous loop's (Pade dead time) rightmost root at ``omega`` [rad/s], and its rightmost
+    oscillatory one (damping below 0.9: the fitted eddy model's real poles, about -0.53 1/s, are no vibration)."""
+    cl = build_closed_loop(loop.plant, loop.controller)
+    lam = np.linalg.eigvals(cl.system_matrix(omega, theta))
+    k = int(np.argmax(lam.real))
+    osc = lam[(lam.imag > 0) & (-lam.real / np.abs(lam) < 0.9)]
+    j = int(np.argmax(osc.real))
+    return {"speed_rpm": to_rpm(omega), "max_real_part_per_s": float(lam[k].real),
+            "oscillatory_max_real_part_per_s": float(osc[j].real),
+            "frequency_hz": float(osc[j].imag / (2 * np.pi)), "root": [float(osc[j].real), float(osc[j].imag)]}

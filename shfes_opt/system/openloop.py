@@ -2,18 +2,22 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+from matplotlib.figure import Figure
 
-from shfes_opt.units import RPM
+from shfes_opt.inputs.data import record_name
+from shfes_opt.output.files import json_bytes, png_bytes
+from shfes_opt.output.result import Result
 from shfes_opt.system.plant import Plant
+from shfes_opt.units import to_rad_per_s
 
 MARGINAL_RTOL = 1e-6
 
 
 @dataclass(frozen=True)
-class OpenLoopReport:
+class OpenLoopReport(Result):
     """Open-loop analysis of the plant at one speed.
 
     Attributes
@@ -41,6 +45,7 @@ class OpenLoopReport:
     model: dict
     options: dict
     assumptions: list
+    resolved_model: dict = field(default_factory=dict, repr=False)
 
     @property
     def unstable_poles(self) -> np.ndarray:
@@ -52,7 +57,7 @@ class OpenLoopReport:
         """Poles on the imaginary axis to within 1e-6 |s| (undamped gyroscopic whirl, free modes)."""
         return self.poles[np.abs(self.poles.real) <= MARGINAL_RTOL * np.maximum(np.abs(self.poles), 1.0)]
 
-    def to_json(self) -> dict:
+    def summary(self) -> dict:
         """JSON-ready dictionary (the ``--json`` output of ``shfes-analyze --open-loop``)."""
         return {
             "speed_rpm": self.speed_rpm,
@@ -91,13 +96,36 @@ class OpenLoopReport:
                   f"{'re':>14s} {'im':>14s} {'|s|/2pi [Hz]':>13s}"]
         for p in shown:
             lines.append(f"{p.real:14.4f} {p.imag:14.4f} {abs(p) / (2 * np.pi):13.2f}")
-        lines.append(f"assumed values in this model: {len(self.assumptions)} (see the model file and README)")
+        lines.append(f"assumed values in this model: {len(self.assumptions)} (see the model file and docs/assumptions.md)")
         return "\n".join(lines)
+
+    def files(self) -> dict[str, bytes]:
+        """``open_loop.json``, ``open_loop.txt``, ``poles.png`` and the resolved model."""
+        return {"open_loop.json": json_bytes(self.summary()), "open_loop.txt": (self.to_text() + "\n").encode(),
+                "model.resolved.json": json_bytes(self.resolved_model),
+                **{n: png_bytes(f, 110) for n, f in self.plot().items()}}
+
+    def plot(self) -> dict[str, Figure]:
+        """``poles.png``: the open-loop poles below 2 kHz (unstable ones marked)."""
+        fig = Figure(figsize=(7, 4))
+        ax = fig.add_subplot()
+        lam = self.poles[(np.abs(self.poles) < 2 * np.pi * 2000) & (self.poles.imag >= 0)]
+        bad = lam.real > MARGINAL_RTOL * np.maximum(np.abs(lam), 1.0)
+        ax.scatter(lam[~bad].real, lam[~bad].imag / (2 * np.pi), s=12, marker="x", label="stable or marginal")
+        ax.scatter(lam[bad].real, lam[bad].imag / (2 * np.pi), s=30, marker="o", facecolors="none", color="r",
+                   label="unstable")
+        ax.set_xscale("symlog", linthresh=1.0)
+        ax.set_xlabel("Re [1/s] (symmetric log)")
+        ax.set_ylabel("Im / 2 pi [Hz]")
+        ax.set_title(f"open-loop poles at {self.speed_rpm:g} rpm ({self.model['name']})")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        return {"poles.png": fig}
 
 
 def open_loop_report(plant: Plant, speed_rpm: float) -> OpenLoopReport:
     """Linearise the plant at ``speed_rpm`` [rpm] and collect the open-loop report."""
-    lin = plant.linearize(speed_rpm * RPM)
+    lin = plant.linearize(to_rad_per_s(speed_rpm))
     modes = plant.housing_modes
     m = plant.model
     return OpenLoopReport(
@@ -108,7 +136,8 @@ def open_loop_report(plant: Plant, speed_rpm: float) -> OpenLoopReport:
         housing_targets_hz=(m.housing_targets.axial_mode_hz, m.housing_targets.moment_mode_hz),
         eddy={g: fit.summary() for g, fit in plant.eddy_fits.items()},
         states=plant.layout.sizes(),
-        model={"name": m.name, "path": m.path, "sha256": m.sha256},
+        model={"name": m.name, "path": record_name(m.path), "sha256": m.sha256},
         options={k: getattr(m.options, k) for k in ("housing", "eddy", "amplifier", "sensor")},
         assumptions=[p.key for p in m.assumptions()],
+        resolved_model=m.resolved(),
     )

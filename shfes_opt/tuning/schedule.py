@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from shfes_opt.control.controller import Controller, claimed_model, load_controller
+from shfes_opt.inputs.data import record_name
 from shfes_opt.inputs.params import FILE_KEY, InputError, read_input_file
 
 KIND = "shfes-opt gain schedule"
@@ -60,7 +61,6 @@ class GainSchedule:
         return np.where(self.log, geometric, (1 - w) * a + w * b)
 
     def to_json(self) -> dict:
-        from shfes_opt.inputs.data import record_name
         return dict(self.meta, kind=KIND, structure=record_name(self.structure.path),
                     structure_sha256=self.structure.sha256,
                     parameters=self.structure.parameter_names(), log=[bool(b) for b in self.log],

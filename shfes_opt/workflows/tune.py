@@ -1,0 +1,273 @@
+"""Tune a controller at a design speed: the NLP of a tuning specification solved by IPOPT with exact derivatives,
+the result re-verified independently over the spec's band, as one result object (``shfes-tune``'s folder)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from shfes_opt.analysis.check import Floors
+from shfes_opt.analysis.metrics import modal_form_of, speed_metrics
+from shfes_opt.components.bearing import AXIS_NAMES
+from shfes_opt.control.controller import Controller
+from shfes_opt.inputs.data import DEFAULT_SPEC
+from shfes_opt.inputs.model import ModelParams
+from shfes_opt.numerics.iso14839 import zone
+from shfes_opt.output.files import json_bytes, png_bytes
+from shfes_opt.system.closedloop import ClosedLoop, build_closed_loop
+from shfes_opt.system.plant import build_plant
+from shfes_opt.tuning.claims import Reverification, claims, claims_toml, reverify, spec_floors, tuned_controller
+from shfes_opt.tuning.nlp import FEASIBILITY_TOL, SolveResult, TuningProblem, solve
+from shfes_opt.tuning.spec import TuningSpec, load_spec
+from shfes_opt.units import to_rad_per_s
+from shfes_opt.workflows.common import PathLike, Result, as_model, require_speed
+
+#: Resolution of the tuner's and the schedule's figures [dots per inch].
+FIGURE_DPI = 110
+
+
+class NotMet(ValueError):
+    """A result that does not meet its spec has no folder: saving it is refused (the folder would claim it)."""
+
+
+@dataclass(frozen=True)
+class TuneResult(Result):
+    """A tuning run: the solve, the tuned controller and its re-verification, the design point before and after.
+
+    ``passed`` is True when every constraint holds at the point returned (optimal, or where IPOPT stopped short
+    of optimality at a point meeting them all: ``status`` says which) and the re-verification passed; only then
+    are ``controller``, ``reverification`` and the summaries set, and only then can it be saved.
+    """
+
+    spec: TuningSpec
+    model: ModelParams
+    design_rpm: float
+    solve: SolveResult
+    problem: TuningProblem = field(repr=False)
+    controller: Controller | None = None
+    reverification: Reverification | None = None
+    floors: Floors | None = None
+    before: dict | None = field(default=None, repr=False)
+    after: dict | None = field(default=None, repr=False)
+    loops: tuple[ClosedLoop, ClosedLoop] | None = field(default=None, repr=False)
+
+    # ---- the verdict ------------------------------------------------------------------------------------------
+    @property
+    def failing(self) -> list[tuple[str, float]]:
+        """The constraints not met at the point returned, as (name, g) with g > 0 (worst first)."""
+        return sorted(self.solve.failing(), key=lambda r: -r[1])
+
+    @property
+    def solved(self) -> bool:
+        """Every constraint holds at the point returned (optimal or not)."""
+        return not self.failing
+
+    @property
+    def passed(self) -> bool:
+        """Solved and re-verified over the spec's band."""
+        return self.solved and self.reverification is not None and self.reverification.passed
+
+    @property
+    def status(self) -> str:
+        return self.solve.status
+
+    @property
+    def iterations(self) -> int:
+        return self.solve.iterations
+
+    @property
+    def band_rpm(self) -> tuple[float, float]:
+        """The speed band [rpm] the re-verification covers (the spec's design speeds' span)."""
+        return (min(self.spec.speeds_rpm), max(self.spec.speeds_rpm))
+
+    @property
+    def claims(self) -> dict:
+        """The ``[claims]`` of the tuned controller: the band, the floors, the model."""
+        lo, hi = self.band_rpm
+        return claims(self.model, self.floors or spec_floors(self.spec), lo, hi)
+
+    # ---- files ------------------------------------------------------------------------------------------------
+    def summary(self) -> dict:
+        """``report.json``: the run, every constraint with its multiplier, the design point before and after
+        and the re-verification."""
+        res, spec = self.solve, self.spec
+        cons = [{"name": n, "value": float(g), "limit": 0.0, "holds": bool(g <= FEASIBILITY_TOL),
+                 "multiplier": float(lam)} for n, g, lam in zip(res.names, res.g, res.lam_g)]
+        after = self.after or {}
+        return {"spec": spec.name, "spec_sha256": spec.sha256, "start_controller": spec.start.name,
+                "start_controller_sha256": spec.start.sha256, "model": self.model.name,
+                "model_sha256": self.model.sha256, "design_speed_rpm": self.design_rpm,
+                "speeds_rpm": list(spec.speeds_rpm), "plants": {p.label: p.factors for p in spec.plants},
+                "variables": {v.name: float(x) for v, x in zip(spec.variables, res.theta[self.problem.free])},
+                "status": res.status, "success": res.success, "returned": res.returned,
+                "iterations": res.iterations, "wall_s": res.wall_s, "objective": res.objective,
+                "worst_sensitivity_peak": float(res.x[-1]),
+                "constraints_note": "each constraint is g <= 0: damping and decay as KS smooth maxima of normalised "
+                                    "margins, sensitivity as |S(jw*)| - t at the peak frequencies, headroom as "
+                                    "amplitude / allowed - 1",
+                "constraints": cons, "min_damping_ratio": after.get("min_damping_ratio"),
+                "sensitivity_peak": after.get("sensitivity_peak"),
+                "amplifier_voltage_amplitude_v": after.get("amplifier_voltage_amplitude_v"),
+                "amplifier_current_amplitude_a": after.get("amplifier_current_amplitude_a"),
+                "design_point_before": self.before, "design_point_after": self.after,
+                "verification": self.reverification.to_json() if self.reverification else None}
+
+    def files(self) -> dict[str, bytes]:
+        """The result folder: ``controller.toml`` (its ``[claims]`` first), ``report.json``, the spec, the start
+        controller, the resolved model and the figures; :class:`NotMet` for a result that did not pass."""
+        if not self.passed:
+            raise NotMet(f"spec {self.spec.name} at {self.design_rpm:g} rpm: not met ({self.status}; "
+                         f"{len(self.failing)} constraints not met, re-verification "
+                         f"{'passed' if self.reverification and self.reverification.passed else 'failed or not run'})"
+                         "; nothing to save")
+        out = {"controller.toml": (claims_toml(self.claims) + self.controller.save_toml()).encode(),
+               "report.json": json_bytes(self.summary()), "spec.toml": Path(self.spec.path).read_bytes(),
+               "start-controller.toml": Path(self.spec.start.path).read_bytes(),
+               "model.resolved.json": json_bytes(self.model.resolved())}
+        out.update({name: png_bytes(fig, FIGURE_DPI) for name, fig in self.plot().items()})
+        return out
+
+    def plot(self) -> dict[str, Figure]:
+        """Poles before and after (``poles.png``), sensitivity per axis (``sensitivity.png``), amplifier voltage
+        per source (``amplifiers.png``) at the design speed."""
+        if self.loops is None:
+            raise NotMet(f"spec {self.spec.name} at {self.design_rpm:g} rpm: not met; nothing to plot")
+        return _figures(*self.loops, self.design_rpm)
+
+
+def tune(speed_rpm: float | None = None, *, spec: TuningSpec | PathLike = DEFAULT_SPEC,
+         model: ModelParams | PathLike | None = None, start: Controller | PathLike | None = None,
+         max_iter: int | None = None, progress: TextIO | None = None) -> TuneResult:
+    """Tune the controller of a specification at a design speed.
+
+    Parameters
+    ----------
+    speed_rpm : float, optional
+        Design speed [rpm]; the spec's speeds are moved to it with the spec's spread (default: the spec's own).
+    spec : TuningSpec or path
+        Tuning specification (default: the shipped ``tuning/full-speed.toml``).
+    model : ModelParams or path, optional
+        Plant description (default: the shipped ``models/shfes-100kwh.toml``).
+    start : Controller or path, optional
+        Start controller (structure and starting point), instead of the spec's.
+    max_iter : int, optional
+        IPOPT iterations (default: the spec's).
+    progress : text stream, optional
+        Where IPOPT's iterations are printed (None: quiet).
+
+    Returns
+    -------
+    TuneResult
+        ``passed`` says whether it met the spec and its re-verification; ``save(folder)`` writes
+        ``shfes-tune``'s folder.
+    """
+    if start is not None and not isinstance(spec, TuningSpec):
+        spec = load_spec(spec, start=start)
+    elif not isinstance(spec, TuningSpec):
+        spec = load_spec(spec)
+    elif start is not None:
+        raise ValueError("start: give it with a spec file, or replace the TuningSpec's start yourself")
+    model = as_model(model)
+    if max_iter is not None and not 1 <= int(max_iter) <= 10000:
+        raise ValueError(f"max_iter = {max_iter}: must be in 1..10000")
+    if speed_rpm is not None:
+        spec = spec.with_speed(require_speed("speed_rpm", speed_rpm, model, positive=True))
+    require_speed(f"{spec.path}: design speeds up to", max(spec.speeds_rpm), model)
+    design = sorted(spec.speeds_rpm)[len(spec.speeds_rpm) // 2]
+    if progress is not None:
+        print(f"shfes-tune: spec {spec.name}: {len(spec.plants)} plants x speeds "
+              f"{', '.join(f'{s:g}' for s in spec.speeds_rpm)} rpm, {len(spec.variables)} variables",
+              file=progress, flush=True)
+    prob = TuningProblem.build(spec, model)
+    res = solve(prob, stream=progress, max_iter=max_iter)
+    result = TuneResult(spec, model, design, res, prob)
+    if not result.solved:
+        return result
+    tuned = tuned_controller(spec, res.theta, f"spec {spec.name} at {design:g} rpm")
+    verification = reverify(spec, model, tuned)
+    result = dataclasses.replace(result, controller=tuned, reverification=verification, floors=spec_floors(spec))
+    if not verification.passed:
+        return result
+    plant = build_plant(model)
+    cl_before, cl_after = build_closed_loop(plant, spec.start), build_closed_loop(plant, tuned)
+    return dataclasses.replace(result, before=design_point_summary(cl_before, design),
+                               after=design_point_summary(cl_after, design), loops=(cl_before, cl_after))
+
+
+def design_point_summary(cl, rpm: float) -> dict:
+    """Damping, sensitivity per axis and amplifier amplitudes per channel and source at one speed."""
+    m = speed_metrics(cl, rpm, exact=True)
+    out = {"speed_rpm": rpm, "max_real_part": m.max_real_part, "exact_eddy_max_real_part": m.exact.max_real_part,
+           "exact_eddy_unstable_count": m.exact.unstable_count, "min_damping_ratio": m.min_damping_ratio}
+    if m.peaks is not None:
+        out["sensitivity_peak"] = {AXIS_NAMES[p.channel]: {"abs": p.peak_abs, "zone": zone(p.peak_abs),
+                                                     "f_hz": p.f_peak_hz} for p in m.peaks}
+        h = m.harmonic
+        out["amplifier_voltage_amplitude_v"] = dict(zip(AXIS_NAMES, map(float, h.amplitude["v_amp"])))
+        out["amplifier_current_amplitude_a"] = dict(zip(AXIS_NAMES, map(float, h.amplitude["i_coil"])))
+        out["dac_amplitude_v"] = dict(zip(AXIS_NAMES, map(float, h.amplitude["v_cmd"])))
+        out["amplifier_voltage_by_source_v"] = {src: dict(zip(AXIS_NAMES, map(float, a)))
+                                                for src, a in h.by_source["v_amp"].items()}
+    return out
+
+
+
+def _figures(cl_before: ClosedLoop, cl_after: ClosedLoop, rpm: float) -> dict[str, Figure]:
+    """Poles before and after, sensitivity per axis, amplifier voltage per source."""
+    out = {}
+    fig = Figure(figsize=(7, 4))
+    ax = fig.add_subplot()
+    for cl, label, mk in ((cl_before, "start", "x"), (cl_after, "tuned", "o")):
+        lam = modal_form_of(cl, cl.linearize(to_rad_per_s(rpm))).poles()
+        lam = lam[(np.abs(lam) < 2 * np.pi * 1000) & (lam.imag >= 0)]
+        ax.scatter(lam.real, lam.imag / (2 * np.pi), marker=mk, s=14, label=label, facecolors="none"
+                   if mk == "o" else None)
+    ax.set_xlim(-60, 2)
+    ax.set_xlabel("Re [1/s]")
+    ax.set_ylabel("Im / 2 pi [Hz]")
+    ax.set_title(f"closed-loop poles below 1 kHz at {rpm:g} rpm")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    out["poles.png"] = fig
+    fig = Figure(figsize=(7, 4))
+    ax = fig.add_subplot()
+    w = 2 * np.pi * np.logspace(-1, np.log10(5000), 1500)
+    for cl, ls in ((cl_before, ":"), (cl_after, "-")):
+        lin = cl.linearize(to_rad_per_s(rpm))
+        d = lin.input_slice("d_in")
+        diag = modal_form_of(cl, lin).transfer(lin.C["e"], lin.B[:, d], lin.D["e"][:, d]).diagonal(1j * w)
+        for k in (0, 2, 4):
+            ax.semilogx(w / (2 * np.pi), 20 * np.log10(np.abs(diag[:, k])), ls,
+                        label=f"{AXIS_NAMES[k]} ({'start' if ls == ':' else 'tuned'})")
+    for lim in (3, 4, 5):
+        ax.axhline(20 * np.log10(lim), color="grey", lw=0.7, ls="--")
+    ax.set_xlabel("frequency [Hz]")
+    ax.set_ylabel("|S| [dB]")
+    ax.set_title(f"ISO 14839-3 sensitivity at {rpm:g} rpm (zone limits A/B/C dashed)")
+    ax.legend(fontsize=7, ncol=2)
+    ax.grid(alpha=0.3, which="both")
+    out["sensitivity.png"] = fig
+    fig = Figure(figsize=(7, 4))
+    ax = fig.add_subplot()
+    m = speed_metrics(cl_after, rpm)
+    if m.harmonic is not None:
+        srcs = list(m.harmonic.by_source["v_amp"])
+        x = np.arange(3)
+        for j, src in enumerate(srcs):
+            ax.bar(x + 0.8 * j / len(srcs), [m.harmonic.by_source["v_amp"][src][k] for k in (0, 2, 4)],
+                   width=0.8 / len(srcs), label=src)
+        ch = cl_after.plant.model.amplifier.channels()
+        ax.scatter(x + 0.3, [ch[k].voltage_limit_v for k in (0, 2, 4)], marker="_", s=400, color="k",
+                   label="voltage limit")
+        ax.set_xticks(x + 0.3, ["tilt", "radial", "axial"])
+        ax.set_ylabel("voltage amplitude [V]")
+        ax.set_title(f"tuned: amplifier voltage per source at {rpm:g} rpm (sum bounds the peak)")
+        ax.legend(fontsize=7)
+    out["amplifiers.png"] = fig
+    return out
+
