@@ -31,16 +31,17 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
+from reference_freq import FrequencyEvaluator, sensitivity_peaks  # noqa: E402
 from timing import timed  # noqa: E402
 
 from shfes_opt.analysis.metrics import SENS_BAND_HZ, harmonic_amplitudes, modal_form_of  # noqa: E402
-from shfes_opt.numerics.freq import FrequencyEvaluator, sensitivity_peaks  # noqa: E402
 from shfes_opt.numerics.modal import block_eigvals  # noqa: E402
 from shfes_opt.analysis.check import Floors, check, speed_grid  # noqa: E402
 from shfes_opt.system.closedloop import build_closed_loop  # noqa: E402
 from shfes_opt.control.controller import load_controller  # noqa: E402
-from shfes_opt.system.exact_eddy import verify  # noqa: E402
+from shfes_opt.system.exact_eddy import exact_verdict  # noqa: E402
 from shfes_opt.inputs.model import load_model  # noqa: E402
 from shfes_opt.units import RPM  # noqa: E402
 from shfes_opt.numerics.parallel import single_blas_thread  # noqa: E402
@@ -112,7 +113,7 @@ def main(argv: list[str] | None = None) -> int:
 
         lin = cl.linearize(5000 * RPM)
         form = modal_form_of(cl, lin)
-        t_ex, ex = timed(lambda: verify(lin, form, plant.eddy_fits, 5000.0), args.repeats)
+        t_ex, ex = timed(lambda: exact_verdict(lin, form, plant.eddy_fits, 5000.0), args.repeats)
         t_form, _ = timed(lambda: modal_form_of(cl, lin), args.repeats)
         print("3. exact-eddy verification at 5000 rpm")
         print(f"   count + Newton refinement                {t_ex * 1e3:7.1f} ms  (+ modal form {t_form * 1e3:.1f} ms;"

@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from timing import timed  # noqa: E402
 
-from shfes_opt.analysis.metrics import sweep  # noqa: E402
+from shfes_opt.analysis.metrics import campbell  # noqa: E402
 from shfes_opt.system.closedloop import build_closed_loop  # noqa: E402
 from shfes_opt.control.controller import load_controller  # noqa: E402
 from shfes_opt.inputs.model import load_model  # noqa: E402
@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"linearisation at one speed, median         {t_lin * 1e3:8.2f} ms")
 
     speeds = np.linspace(0, 5000, 101)
-    t_sweep, _ = timed(lambda: sweep(cl, speeds), args.repeats)
+    t_sweep, _ = timed(lambda: campbell(cl, speeds), args.repeats)
     print(f"101-speed Campbell sweep (with whirl labels, eigenvectors) {t_sweep:8.3f} s")
     return 0
 

@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         prob = TuningProblem.build(spec, model)
         t_build = time.perf_counter() - t0
-        print(f"spec {spec.name}: {len(prob.scenarios)} scenarios, {len(spec.variables)} variables, "
+        print(f"spec {spec.name}: {len(prob.cases)} scenarios, {len(spec.variables)} variables, "
               f"{len(prob.names)} constraints; problem build {t_build:.1f} s")
         peak0, exc0, _ = judge(prob, np.zeros(prob.nx - 1))
         print(f"start point:            worst peak {peak0:.3f}, largest excess of the other goals {exc0:.3g}")

@@ -22,6 +22,7 @@ from reference_freq import dense_freqresp
 from shfes_opt.numerics import iso14839
 from shfes_opt.numerics.margins import loop_margins
 from shfes_opt.numerics.modal import diagonal_peaks, modal_form
+from shfes_opt.output.files import json_bytes
 
 S = control.tf("s")
 
@@ -152,7 +153,7 @@ def test_loop_margins_unstable_open_loop_closed_forms():
         assert stable(edge * 1.001 if edge < 1 else edge * 0.999)
         assert not stable(edge * 0.999 if edge < 1 else edge * 1.001)
 
-    doc = json.loads(m.to_json())
+    doc = json.loads(json_bytes(m.to_dict()))
     assert_allclose(doc["gm_upper"], m.gm_upper)
     assert len(doc["phase_crossovers_rad_per_s"]) == 2
 
@@ -161,7 +162,7 @@ def test_loop_margins_json_without_crossings():
     L = 0.5 / (S + 1)  # |L| < 1 everywhere and phase above -90: no crossings at all
     m = loop_margins(1 / (1 + L(1j * W_MARGIN)), W_MARGIN)
     assert math.isinf(m.gm_upper) and math.isinf(m.pm_deg) and m.gm_lower == 0.0
-    doc = json.loads(m.to_json())
+    doc = json.loads(json_bytes(m.to_dict()))
     assert doc["gm_upper"] is None and doc["pm_deg"] is None and doc["w_pm_rad_per_s"] is None
 
 

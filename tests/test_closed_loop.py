@@ -234,7 +234,7 @@ def test_sweep_matches_an_independent_closed_loop_and_writes_a_reproducible_fold
     from scipy.optimize import linear_sum_assignment
 
     from shfes_opt.numerics.poles import damping_ratios
-    from shfes_opt.analysis.metrics import sweep
+    from shfes_opt.analysis.metrics import campbell
     from shfes_opt.control.controller import load_controller
     from shfes_opt.workflows.analyze import sweep as sweep_loop
     # Both sides are exact linearisations of the same loop in different state coordinates, so they differ only
@@ -244,7 +244,7 @@ def test_sweep_matches_an_independent_closed_loop_and_writes_a_reproducible_fold
     # most 2 delta, hence the damping tolerance.
     rtol = 2e-9
     speeds = np.array([0.0, 2500.0, 5000.0])
-    camp = sweep(cl_mimo, speeds)
+    camp = campbell(cl_mimo, speeds)
     for k, rpm in enumerate(speeds):
         ref, got = _reference_poles(cl_mimo, rpm), camp.eigenvalues[k]
         assert got.shape == ref.shape

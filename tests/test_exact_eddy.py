@@ -14,7 +14,7 @@ from shfes_opt.analysis.metrics import modal_form_of, speed_metrics
 from shfes_opt.numerics.modal import modal_form
 from shfes_opt.system.closedloop import LIN_INPUTS, LIN_OUTPUTS, LinearClosedLoop, build_closed_loop
 from shfes_opt.components.eddy import fit_eddy, target_response
-from shfes_opt.system.exact_eddy import EddyDifference, verify
+from shfes_opt.system.exact_eddy import EddyDifference, exact_verdict
 from shfes_opt.units import RPM
 from shfes_opt.system.plant import build_plant
 
@@ -50,7 +50,7 @@ def test_closed_form_oscillator(model, c, expect_unstable):
     fit = fit_eddy(params)
     w0, g = 2 * np.pi * 20.0, 1.0
     lin = _oscillator(fit, w0, c, g)
-    res = verify(lin, modal_form(lin.A), {"tilt": fit, "radial": fit, "axial": fit}, 0.0)
+    res = exact_verdict(lin, modal_form(lin.A), {"tilt": fit, "radial": fit, "axial": fit}, 0.0)
     par = fit.params.model_parameters()
 
     def char(z):
@@ -126,7 +126,7 @@ def test_argument_principle_count_against_order_16(plants_by_order, siso, plant,
 
 def test_mimo_baseline_exact_and_fitted_agree(cl_mimo):
     lin = cl_mimo.linearize(W5000)
-    res = verify(lin, modal_form_of(cl_mimo, lin), cl_mimo.plant.eddy_fits, 5000.0)
+    res = exact_verdict(lin, modal_form_of(cl_mimo, lin), cl_mimo.plant.eddy_fits, 5000.0)
     assert res.unstable_count == 0 and res.agrees and res.consistent and res.max_real_part < -1.0
 
 

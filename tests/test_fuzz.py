@@ -162,7 +162,8 @@ def _model_body(path: Path, loaded: list):
 
 def _controller_body(path: Path, loaded: list):
     def body() -> int:
-        from shfes_opt.control.controller import GROUPS, load_controller
+        from shfes_opt.components.bearing import GROUPS
+        from shfes_opt.control.controller import load_controller
         c = load_controller(path)
         loaded.append(list(c.pack()))
         s = 2j * np.pi * np.array([0.1, 1.0, 10.0, 100.0, 1000.0])

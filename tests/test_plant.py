@@ -215,7 +215,7 @@ def _dense_modes(cl, rpm):
 
 def test_rotor_energy_share_weighs_the_housing_by_its_mass_matrix(full, plant, mimo):
     """The rotor's share of a closed-loop mode's kinetic energy, as the tuner's rigid-body floor
-    (goals.ScenarioEval.rotor_share) and the check's mode names (symmetry.describe_mode) take it, against
+    (goals.CaseEval.rotor_share) and the check's mode names (symmetry.describe_mode) take it, against
     x^H M x with M = diag(It, It, m, m, m) (Eq. 14) and the housing FE's own mass matrix, on dense eigenvectors
     (5000 rpm, poles well apart from their neighbours, so that each eigenvector is unique). On the full 144-DOF
     housing the physical DOF are not mass-normalised: weighing them by 1 (the rule the tuner had) puts up to
@@ -226,7 +226,7 @@ def test_rotor_energy_share_weighs_the_housing_by_its_mass_matrix(full, plant, m
     from shfes_opt.analysis.metrics import modal_form_of
     from shfes_opt.system.closedloop import build_closed_loop
     from shfes_opt.system.symmetry import describe_mode
-    from shfes_opt.tuning.goals import ScenarioEval
+    from shfes_opt.tuning.goals import CaseEval
 
     for p in (full, plant):
         cl = build_closed_loop(p, mimo)
@@ -243,7 +243,7 @@ def test_rotor_energy_share_weighs_the_housing_by_its_mass_matrix(full, plant, m
         unit = e_rotor / (e_rotor + np.sum(np.abs(q[5:]) ** 2, axis=0))       # housing DOF weighed by 1
 
         form = modal_form_of(cl, lin)
-        ev = ScenarioEval("5000", 5000.0, cl, lin, form, {}, 0)
+        ev = CaseEval("5000", 5000.0, cl, lin, form, {}, 0)
         got_lam, got = ev.pole_values(), ev.rotor_share()
         gap = np.sort(np.abs(lam[None, :] - lam[:, None]), axis=1)[:, 1]
         checked, wrong = 0, []

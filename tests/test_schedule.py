@@ -23,7 +23,7 @@ TUNED = ROOT / "results" / "tune-5000" / "controller.toml"
 
 def _write(tmp_path: Path, sched: GainSchedule, claims: dict | None = None) -> Path:
     shutil.copy(sched.structure.path, tmp_path / "structure.toml")
-    body = dict(sched.to_json(), structure_file="structure.toml")
+    body = dict(sched.to_dict(), structure_file="structure.toml")
     if claims:
         body["claims"] = claims
     p = tmp_path / "schedule.json"

@@ -337,7 +337,7 @@ def test_ramp_follows_a_schedule(tmp_path, model, tuned):
     th_lo[names.index("tilt.p")] *= 1.2
     sched = GainSchedule.from_designs(tuned, [4000.0, 5000.0], [th_lo, th_hi])
     path = tmp_path / "schedule.json"
-    data = sched.to_json()
+    data = sched.to_dict()
     data["structure"] = str(TUNED)
     path.write_text(json.dumps(data))
     scen = load_scenario(ROOT / "tuning" / "ramp.toml")

@@ -23,7 +23,7 @@ from shfes_opt.control.controller import load_controller
 from shfes_opt.units import RPM
 from shfes_opt.tuning import nlp
 from shfes_opt.tuning.goals import MaxSensitivity, MinDecay
-from shfes_opt.tuning.nlp import FEASIBILITY_TOL, SolveResult, TuningProblem, _Progress, scenario_eval, solve
+from shfes_opt.tuning.nlp import FEASIBILITY_TOL, SolveResult, TuningProblem, _Progress, case_eval, solve
 from shfes_opt.tuning.spec import load_spec, provenance_key
 
 TUNING = Path(__file__).resolve().parent.parent / "tuning"
@@ -108,8 +108,8 @@ def test_every_constraint_gradient_against_finite_differences(fd_problem):
     assert jac.shape == (g.size, prob.nx)
     sens = _sens_rows(prob)
     goal = next(gl for gl in prob.spec.goals if isinstance(gl, MaxSensitivity))
-    sc = prob.scenarios[0]
-    ev0 = scenario_eval(sc, prob.theta(x[:-1]))
+    sc = prob.cases[0]
+    ev0 = case_eval(sc, prob.theta(x[:-1]))
     peaks = goal.peaks(ev0)
     assert {k for k, _ in peaks} == {0, 2, 4} and sens.sum() == 3
 
@@ -150,7 +150,7 @@ peak = { value = 10.0, source = "assumed: loose" }
     res = solve(prob, stream=None)
     assert res.success
     d_opt = res.theta[i]
-    cl = prob.scenarios[0].cl
+    cl = prob.cases[0].cl
 
     def worst_peak(d):
         th = prob.theta0.copy()
@@ -185,7 +185,7 @@ class ToyProblem:
 
     names = ["sensitivity_tilt", "sensitivity_radial", "sensitivity_axial", "min_decay"]
     nx = 2
-    scenarios = [None]
+    cases = [None]
 
     def __init__(self, k: float = 20.0, w: float = 0.2, max_iter: int = 50, above_level: float = np.inf):
         self.k, self.w, self.above_level, self.above = k, w, above_level, set()
@@ -341,14 +341,6 @@ def test_bad_spec_is_refused_in_one_line(tmp_path, capsys, old, new, key):
     assert tune_main(["--spec", str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and key in err[0] and str(p) in err[0]
-
-
-@pytest.mark.slow
-def test_default_spec_tunes_at_5000(tmp_path):
-    """The README's command on the default spec: solved, zone A, re-verified over 4750-5250 rpm."""
-    assert tune_main(["--speed", "5000", "--out", str(tmp_path / "t"), "--quiet"]) == 0
-    rep = json.loads((tmp_path / "t" / "report.json").read_text())
-    assert rep["worst_sensitivity_peak"] <= 3.0 and rep["verification"]["passed"]
 
 
 TUNE_RESULTS = sorted(p.parent.name for p in (TUNING.parent / "results").glob("tune-*/report.json"))

@@ -19,16 +19,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from shfes_opt.numerics.campbell import CampbellSweep, campbell_sweep
-from shfes_opt.numerics.freq import Margins, PeakResult, loop_margins
+from shfes_opt.numerics.margins import Margins, loop_margins
 from shfes_opt.numerics.iso14839 import zone
-from shfes_opt.numerics.modal import ModalForm, diagonal_peaks, modal_form
+from shfes_opt.numerics.modal import ModalForm, PeakResult, diagonal_peaks, modal_form
 from shfes_opt.numerics.poles import damping_ratios
 from shfes_opt.system.symmetry import closed_loop_basis
 from shfes_opt.system.closedloop import LIN_OUTPUTS, ClosedLoop, LinearClosedLoop
 from shfes_opt.components.bearing import AXIS_NAMES
 from shfes_opt.components.rotor import imbalance_phasor
 from shfes_opt.system.exact_eddy import ExactEddyResult
-from shfes_opt.system.exact_eddy import verify as verify_exact
+from shfes_opt.system.exact_eddy import exact_verdict
 from shfes_opt.inputs.model import ModelParams
 from shfes_opt.units import RPM
 from shfes_opt.units import to_rad_per_s
@@ -69,7 +69,7 @@ def harmonic_amplitudes(cl: ClosedLoop, lin: LinearClosedLoop, form: ModalForm |
     """Steady amplitude bound of the linear closed loop under the model's runout and imbalance at ``lin``'s speed.
 
     Each of :func:`harmonic_sources` solved as a phasor (as the generic
-    :func:`shfes_opt.numerics.freq.harmonic_response` does for one system), the magnitudes summed. With ``form``
+    phasor response of one system), the magnitudes summed. With ``form``
     (the loop's modal form) the transfer is a modal sum, as every analysis here uses it; without it, a dense
     solve per source (transfer first, then the phasor), the independent reference the tests hold it to: the two
     agree to 1e-8 of each output's largest amplitude at 2500 and 5000 rpm, 1e-7 at standstill.
@@ -137,7 +137,7 @@ class ClosedLoopAnalysis:
         """Whether the loop has a steady state (stable, fitted and, where verified, exact)."""
         return self.unstable_count == 0 and (self.exact is None or self.exact.unstable_count == 0)
 
-    def to_json(self) -> dict:
+    def to_dict(self) -> dict:
         def amp(name):    # an unstable loop has no steady state: null, with the reason beside
             return dict(zip(AXIS_NAMES, map(float, self.harmonic.amplitude[name]))) if self.steady else None
         return {
@@ -147,7 +147,7 @@ class ClosedLoopAnalysis:
             "damping_f_cap_hz": self.f_cap_hz,
             "max_real_part": self.max_real_part,
             "unstable_count": self.unstable_count,
-            **(self.exact.to_json() if self.exact is not None else {}),
+            **(self.exact.to_dict() if self.exact is not None else {}),
             "least_damped": self.least_damped(),
             "sensitivity_peak": {AXIS_NAMES[p.channel]: {"abs": _num(p.peak_abs), "db": _num(p.peak_db),
                                                    "zone": zone(p.peak_abs) if np.isfinite(p.peak_abs) else None,
@@ -167,7 +167,7 @@ class ClosedLoopAnalysis:
         }
 
     def to_text(self) -> str:
-        j = self.to_json()
+        j = self.to_dict()
         lines = [f"speed {self.speed_rpm:g} rpm: {self.poles.size} closed-loop poles, {self.unstable_count} unstable, "
                  f"max Re {self.max_real_part:.3f} 1/s, min damping {self.min_damping_ratio:.4f} "
                  f"(poles below {self.f_cap_hz:g} Hz)"]
@@ -234,7 +234,7 @@ def speed_metrics(cl: ClosedLoop, speed_rpm: float, theta: np.ndarray | None = N
     lam = form.poles()
     max_re = float(lam.real.max())
     zeta = float(damping_ratios(lam)[np.abs(lam) <= 2 * np.pi * f_cap_hz].min())
-    ex = verify_exact(lin, form, cl.plant.eddy_fits, speed_rpm, f_cap_hz) if exact else None
+    ex = exact_verdict(lin, form, cl.plant.eddy_fits, speed_rpm, f_cap_hz) if exact else None
     if max_re >= 0 or not steady:
         return SpeedMetrics(float(speed_rpm), max_re, zeta, None, None, ex, lam, form)
     d = lin.input_slice("d_in")
@@ -273,7 +273,7 @@ def whirl_pairs(cl: ClosedLoop) -> list[tuple[int, int]]:
     return [(q.start + 0, q.start + 1), (q.start + 2, q.start + 3)]
 
 
-def sweep(cl: ClosedLoop, speeds_rpm: np.ndarray, theta: np.ndarray | None = None, *,
+def campbell(cl: ClosedLoop, speeds_rpm: np.ndarray, theta: np.ndarray | None = None, *,
           metadata: dict | None = None, lins: dict | None = None) -> CampbellSweep:
     """Dense closed-loop eigenvalue sweep with whirl labels (Campbell diagram and damping map).
 

@@ -18,13 +18,12 @@ from typing import Any, Callable
 import casadi as ca
 import numpy as np
 
-from shfes_opt.components.bearing import AXIS_GROUPS
+from shfes_opt.components.bearing import AXIS_GROUPS, GROUPS
 from shfes_opt.control.blocks import (CrossGains, DerivativeFilter, Digital, Lag, Lead, Lowpass, Notch, PDGains,
                                       pd_matrices)
 from shfes_opt.inputs.params import InputError, Provenance, Section, open_parameter_file
 from shfes_opt.inputs.ranges import CONTROLLER_RANGES
 
-GROUPS = ("tilt", "radial", "axial")
 STAGE_TYPES = {"lead": Lead, "lag": Lag, "notch": Notch, "lowpass": Lowpass}
 #: Stage fields that are structure, not tuning variables.
 STRUCTURAL_FIELDS = {"harmonic"}

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from shfes_opt.components.amplifier import AmplifierChannel
-from shfes_opt.components.bearing import AXIS_GROUPS, BearingParams
+from shfes_opt.components.bearing import AXIS_GROUPS, BearingParams, GROUPS
 from shfes_opt.components.catcher import CatcherParams
 from shfes_opt.components.eddy import EddyParams
 from shfes_opt.components.housing import MEMBER_GROUPS, HousingParams
@@ -113,7 +113,7 @@ class ModelParams:
             raise ValueError(f"with_eddy_order: order = {order!r}: must be an integer in 1..{MAX_EDDY_ORDER} or None")
         b = self.bearing
         eddy = {f"eddy_{g}": dataclasses.replace(b.eddy(g), fit_order=None if order is None else int(order))
-                for g in ("tilt", "radial", "axial")}
+                for g in GROUPS}
         return dataclasses.replace(self, bearing=dataclasses.replace(b, **eddy))
 
     def assumptions(self) -> list[Provenance]:
@@ -196,12 +196,12 @@ def _cross_checks(r: Section, fit: Section, eddy_sec: Section, h: Section, a: Se
         raise fit.error("f_min_hz", f_lo, f"must be <= {rigid / FIT_BELOW_RIGID_BODY:.3g} Hz, a tenth of the slowest "
                                           f"open-loop rigid-body frequency sqrt(|Kp|/m) = {rigid:.3g} Hz (the fit "
                                           "band must hold the rotor's slow precession)")
-    for g in ("tilt", "radial", "axial"):
+    for g in GROUPS:
         fd = bearing.eddy(g).datum_frequency_hz
         if not f_lo < fd < f_hi:
             raise eddy_sec.error(f"{g}.datum_frequency_hz", fd, f"must lie inside the fit band ({f_lo:g}, "
                                                                 f"{f_hi:g}) Hz of [bearing.eddy_fit]")
-    for g in ("tilt", "radial", "axial"):
+    for g in GROUPS:
         ch = getattr(amplifier, g)
         bw = ch.bandwidth_rad_per_s / (2 * np.pi)
         if f_hi < bw:
@@ -264,7 +264,7 @@ def _read_bearing(top: Section) -> tuple[BearingParams, Section, Section]:
                         f"must be >= 2 * max_order = {2 * fit_settings['fit_max_order']}")
     eddy_sec = b.section("eddy")
     eddy = {}
-    for g in ("tilt", "radial", "axial"):
+    for g in GROUPS:
         e = eddy_sec.section(g)
         kind = e.string("model", ("fractional", "diffusion"))
         try:
@@ -340,7 +340,7 @@ def load_model(path: str | Path = DEFAULT_MODEL) -> ModelParams:
 
     a = top.section("amplifier")
     amplifier = AmplifierParams(**{g: _read_dataclass(a.section(g), AmplifierChannel)
-                                   for g in ("tilt", "radial", "axial")})
+                                   for g in GROUPS})
     a.done()
 
     sensor = _read_sensor(top)

@@ -1,12 +1,10 @@
 """Loop-at-a-time stability margins of one channel of a closed loop, from its sensitivity S_kk(jw).
 
-Plain numpy on sampled frequency responses (as :mod:`shfes_opt.numerics.freq`, which re-exports
-:class:`Margins` and :func:`loop_margins`); frequencies are angular [rad/s].
+Plain numpy on sampled frequency responses; frequencies are angular [rad/s].
 """
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import asdict, dataclass
 
@@ -84,10 +82,6 @@ class Margins:
     def to_dict(self) -> dict:
         """Plain dict; non-finite numbers (no crossing) become None."""
         return {key: _json_number(val) for key, val in asdict(self).items()}
-
-    def to_json(self, **kwargs) -> str:
-        """JSON text of :meth:`to_dict` (``kwargs`` go to ``json.dumps``)."""
-        return json.dumps(self.to_dict(), allow_nan=False, **kwargs)
 
 
 def loop_margins(

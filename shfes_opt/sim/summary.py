@@ -31,6 +31,7 @@ from shfes_opt.sim.loop import SampledLoop
 from shfes_opt.sim.run import TimeSeries
 from shfes_opt.system.closedloop import build_closed_loop
 from shfes_opt.units import to_rpm
+from shfes_opt.numerics.poles import oscillatory
 
 GROWTH_TOL = 1.05
 
@@ -165,11 +166,12 @@ def loop_static_sag(loop) -> float:
 
 def linear_verdict(loop: SampledLoop, omega: float, theta: np.ndarray | None = None) -> dict:
     """The linearised continuous loop's (Pade dead time) rightmost root at ``omega`` [rad/s], and its rightmost
-    oscillatory one (damping below 0.9: the fitted eddy model's real poles, about -0.53 1/s, are no vibration)."""
+    oscillatory one (:func:`~shfes_opt.numerics.poles.oscillatory`: the fitted eddy model's real poles, about
+    -0.53 1/s, are no vibration)."""
     cl = build_closed_loop(loop.plant, loop.controller)
     lam = np.linalg.eigvals(cl.system_matrix(omega, theta))
     k = int(np.argmax(lam.real))
-    osc = lam[(lam.imag > 0) & (-lam.real / np.abs(lam) < 0.9)]
+    osc = lam[(lam.imag > 0) & oscillatory(lam)]
     j = int(np.argmax(osc.real))
     return {"speed_rpm": to_rpm(omega), "max_real_part_per_s": float(lam[k].real),
             "oscillatory_max_real_part_per_s": float(osc[j].real),

@@ -104,7 +104,7 @@ class ExactEddyResult:
         """Whether the root count and the refined roots tell the same story."""
         return (self.unstable_count > 0) == (self.max_real_part >= 0)
 
-    def to_json(self) -> dict:
+    def to_dict(self) -> dict:
         return {"exact_eddy_max_real_part": float(self.max_real_part),
                 "exact_eddy_unstable_count": int(self.unstable_count),
                 "fitted_max_real_part": float(self.fitted_max_real_part),
@@ -197,7 +197,7 @@ def _winding(block: _Block, w_max: float, symmetric: bool) -> float:
     return 2 * turns if symmetric else turns
 
 
-def verify(lin: LinearClosedLoop, form: ModalForm, fits: dict[str, EddyFit], speed_rpm: float,
+def exact_verdict(lin: LinearClosedLoop, form: ModalForm, fits: dict[str, EddyFit], speed_rpm: float,
            f_cap_hz: float = 1000.0) -> ExactEddyResult:
     """Exact-eddy root count and refined roots of a linear closed loop (see the module docstring)."""
     delta_f = EddyDifference(fits)

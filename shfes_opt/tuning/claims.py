@@ -76,7 +76,7 @@ class PlantVerdict:
     def passed(self) -> bool:
         return self.check.passed and self.dense_vs_blocks_rel < DENSE_VS_BLOCKS_RTOL
 
-    def to_json(self) -> dict:
+    def to_dict(self) -> dict:
         res = self.check
         return {"passed": res.passed, "speeds": int(res.speeds_rpm.size), "shortfalls": len(res.shortfalls),
                 "table": None if res.passed else res.table(),
@@ -97,9 +97,9 @@ class Reverification:
     def passed(self) -> bool:
         return all(v.passed for v in self.plants.values())
 
-    def to_json(self) -> dict:
+    def to_dict(self) -> dict:
         return {"band_rpm": list(self.band_rpm), "step_rpm": self.step_rpm, "floors": self.floors.describe(),
-                "plants": {label: v.to_json() for label, v in self.plants.items()}, "passed": self.passed}
+                "plants": {label: v.to_dict() for label, v in self.plants.items()}, "passed": self.passed}
 
 
 def reverify(spec: TuningSpec, model: ModelParams, ctrl: Controller, step_rpm: float = 10.0) -> Reverification:

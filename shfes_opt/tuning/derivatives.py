@@ -81,7 +81,7 @@ class LoopDerivatives:
         return out
 
 
-def eigen_derivatives(form: ModalForm, dA: SparseDerivative, n_par: int) -> list[np.ndarray]:
+def eigen_derivatives(form: ModalForm, dA: SparseDerivative) -> list[np.ndarray]:
     """``d lambda / d theta`` of every block eigenvalue (block order of ``form``), each ``(m_block, n_par)``.
 
     The conjugate (``mu = -j``) block's derivatives are the conjugates of the ``mu = j`` block's.

@@ -1,6 +1,6 @@
 """Tuning goals: small named factories of constraints (and the epigraph objective) on the linearised loop.
 
-Each goal turns one evaluated scenario (a plant at a speed, :class:`ScenarioEval`) into a few constraint values
+Each goal turns one evaluated scenario (a plant at a speed, :class:`CaseEval`) into a few constraint values
 ``g <= 0`` with their exact gradients with respect to the tuning vector theta, in the manner of systune's tuning
 goals. Nonsmoothness is handled as follows, and says so in the report:
 
@@ -33,7 +33,7 @@ GROUP_AXES = {g: AXIS_GROUPS.index(g) for g in GROUPS}
 
 
 @dataclass
-class ScenarioEval:
+class CaseEval:
     """One scenario at one theta: linearisation, modal form, eigenvalue derivatives and cached solves."""
 
     label: str
@@ -48,7 +48,7 @@ class ScenarioEval:
     @property
     def dlam(self) -> list[np.ndarray]:
         if self._dlam is None:
-            self._dlam = eigen_derivatives(self.form, self.d["A"], self.n_par)
+            self._dlam = eigen_derivatives(self.form, self.d["A"])
         return self._dlam
 
     def _kept(self) -> list[np.ndarray]:
@@ -96,7 +96,7 @@ class Goal:
     def names(self) -> list[str]:
         raise NotImplementedError
 
-    def evaluate(self, ev: ScenarioEval) -> tuple[np.ndarray, np.ndarray]:
+    def evaluate(self, ev: CaseEval) -> tuple[np.ndarray, np.ndarray]:
         raise NotImplementedError
 
 
@@ -171,7 +171,7 @@ class MaxSensitivity(Goal):
     def names(self) -> list[str]:
         return [f"sensitivity_{g}" for g in GROUP_AXES]
 
-    def peaks(self, ev: ScenarioEval) -> list[tuple[int, float]]:
+    def peaks(self, ev: CaseEval) -> list[tuple[int, float]]:
         """(axis, frequency [rad/s]) of the local maxima that enter the constraints at this evaluation."""
         lin, form = ev.lin, ev.form
         d = lin.input_slice("d_in")
@@ -256,7 +256,3 @@ def block_solve_complex(form: ModalForm, s: complex, b: np.ndarray, u: np.ndarra
     rhs = np.stack([b @ u.real, b @ u.imag], axis=1)
     x = block_solve(form, s, rhs)
     return x[:, 0] + 1j * x[:, 1]
-
-
-FACTORIES = {"min_damping": MinDamping, "min_decay": MinDecay, "max_sensitivity": MaxSensitivity,
-             "amplifier_headroom": AmplifierHeadroom}

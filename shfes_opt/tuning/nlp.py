@@ -36,12 +36,12 @@ from shfes_opt.inputs.model import ModelParams
 from shfes_opt.units import RPM
 from shfes_opt.system.plant import build_plant
 from shfes_opt.tuning.derivatives import LoopDerivatives
-from shfes_opt.tuning.goals import MaxSensitivity, ScenarioEval
+from shfes_opt.tuning.goals import MaxSensitivity, CaseEval
 from shfes_opt.tuning.spec import TuningSpec
 
 
 @dataclass
-class Scenario:
+class DesignCase:
     label: str
     speed_rpm: float
     cl: object
@@ -50,10 +50,10 @@ class Scenario:
 
 @dataclass
 class TuningProblem:
-    """The scenarios, the variable map and the cached evaluation of values and Jacobians."""
+    """The cases, the variable map and the cached evaluation of values and Jacobians."""
 
     spec: TuningSpec
-    scenarios: list[Scenario]
+    cases: list[DesignCase]
     theta0: np.ndarray
     free: np.ndarray                         # indices of the free variables in theta
     names: list[str] = field(default_factory=list)
@@ -63,30 +63,30 @@ class TuningProblem:
 
     @classmethod
     def build(cls, spec: TuningSpec, model: ModelParams) -> "TuningProblem":
-        scenarios = []
+        cases = []
         for variant in spec.plants:
             plant = build_plant(variant.apply(model))
             cl = build_closed_loop(plant, spec.start)
             deriv = LoopDerivatives(cl)
             for rpm in spec.speeds_rpm:
-                scenarios.append(Scenario(f"{variant.label} @ {rpm:g} rpm", rpm, cl, deriv))
+                cases.append(DesignCase(f"{variant.label} @ {rpm:g} rpm", rpm, cl, deriv))
         names = spec.start.parameter_names()
         free = np.array([names.index(v.name) for v in spec.variables])
-        prob = cls(spec, scenarios, spec.start.pack(), free)
-        prob.names = [f"{s.label}: {n}" for s in scenarios for g in spec.goals for n in g.names()]
+        prob = cls(spec, cases, spec.start.pack(), free)
+        prob.names = [f"{s.label}: {n}" for s in cases for g in spec.goals for n in g.names()]
         return prob
 
     def retarget(self, speeds_rpm: tuple[float, ...], theta0: np.ndarray) -> "TuningProblem":
         """The same plants and goals at other design speeds, started (and pulled, by the gain-change weight)
         at ``theta0``: the loops and their Jacobians are reused (a gain schedule tunes one speed after another)."""
         loops = {}
-        for sc in self.scenarios:
+        for sc in self.cases:
             loops.setdefault(sc.label.rsplit(" @ ", 1)[0], (sc.cl, sc.deriv))
-        scenarios = [Scenario(f"{label} @ {rpm:g} rpm", rpm, cl, deriv)
+        cases = [DesignCase(f"{label} @ {rpm:g} rpm", rpm, cl, deriv)
                      for label, (cl, deriv) in loops.items() for rpm in speeds_rpm]
         spec = dataclasses.replace(self.spec, speeds_rpm=tuple(speeds_rpm))
-        prob = TuningProblem(spec, scenarios, np.asarray(theta0, float).copy(), self.free, theta_ref=self.ref)
-        prob.names = [f"{s.label}: {n}" for s in scenarios for g in spec.goals for n in g.names()]
+        prob = TuningProblem(spec, cases, np.asarray(theta0, float).copy(), self.free, theta_ref=self.ref)
+        prob.names = [f"{s.label}: {n}" for s in cases for g in spec.goals for n in g.names()]
         return prob
 
     # ---- variables --------------------------------------------------------------------------------------
@@ -132,8 +132,8 @@ class TuningProblem:
         th = self.theta(z)
         dz = self.dtheta_dz(z)
         vals, jacs = [], []
-        for sc in self.scenarios:
-            ev = scenario_eval(sc, th)
+        for sc in self.cases:
+            ev = case_eval(sc, th)
             for goal in self.spec.goals:
                 v, g = goal.evaluate(ev)
                 jz = g[:, self.free] * dz[None, :]
@@ -148,9 +148,9 @@ class TuningProblem:
         return out
 
 
-def scenario_eval(sc: Scenario, theta: np.ndarray) -> ScenarioEval:
+def case_eval(sc: DesignCase, theta: np.ndarray) -> CaseEval:
     lin = sc.cl.linearize(sc.speed_rpm * RPM, theta)
-    return ScenarioEval(sc.label, sc.speed_rpm, sc.cl, lin, modal_form_of(sc.cl, lin),
+    return CaseEval(sc.label, sc.speed_rpm, sc.cl, lin, modal_form_of(sc.cl, lin),
                         sc.deriv(sc.speed_rpm * RPM, theta), len(theta))
 
 
@@ -386,7 +386,7 @@ def solve(prob: TuningProblem, *, stream=sys.stderr, max_iter: int | None = None
 def sens_mask(prob: TuningProblem) -> np.ndarray:
     """Which constraint rows are sensitivity epigraph rows."""
     rows = []
-    for _ in prob.scenarios:
+    for _ in prob.cases:
         for goal in prob.spec.goals:
             rows += [isinstance(goal, MaxSensitivity)] * len(goal.names())
     return np.array(rows)

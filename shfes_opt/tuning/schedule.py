@@ -60,7 +60,7 @@ class GainSchedule:
             geometric = np.exp((1 - w) * np.log(a) + w * np.log(b))
         return np.where(self.log, geometric, (1 - w) * a + w * b)
 
-    def to_json(self) -> dict:
+    def to_dict(self) -> dict:
         return dict(self.meta, kind=KIND, structure=record_name(self.structure.path),
                     structure_sha256=self.structure.sha256,
                     parameters=self.structure.parameter_names(), log=[bool(b) for b in self.log],

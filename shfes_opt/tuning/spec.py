@@ -40,6 +40,7 @@ from shfes_opt.inputs.model import ModelParams
 from shfes_opt.inputs.params import InputError, Provenance, Section, open_parameter_file
 from shfes_opt.inputs.ranges import CONTROLLER_RANGES, SPEC_RANGES
 from shfes_opt.tuning.goals import AmplifierHeadroom, Goal, MaxSensitivity, MinDamping, MinDecay
+from shfes_opt.components.bearing import GROUPS
 
 PLANT_FACTORS = ("kp", "ki", "inductance", "eddy_lag")
 
@@ -74,10 +75,10 @@ class PlantVariant:
             kp_axial_n_per_m=b.kp_axial_n_per_m * f["kp"], ki_tilt_n_m_per_a=b.ki_tilt_n_m_per_a * f["ki"],
             ki_radial_n_per_a=b.ki_radial_n_per_a * f["ki"], ki_axial_n_per_a=b.ki_axial_n_per_a * f["ki"],
             **{f"eddy_{g}": dataclasses.replace(b.eddy(g), datum_phase_deg=b.eddy(g).datum_phase_deg * f["eddy_lag"])
-               for g in ("tilt", "radial", "axial")})
+               for g in GROUPS})
         amp = model.amplifier
         amplifier = dataclasses.replace(amp, **{g: dataclasses.replace(getattr(amp, g), inductance_h=getattr(
-            amp, g).inductance_h * f["inductance"]) for g in ("tilt", "radial", "axial")})
+            amp, g).inductance_h * f["inductance"]) for g in GROUPS})
         return dataclasses.replace(model, bearing=bearing, amplifier=amplifier)
 
 

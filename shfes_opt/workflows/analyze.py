@@ -12,7 +12,7 @@ from matplotlib.figure import Figure
 
 from shfes_opt.analysis.metrics import F_CAP_HZ, SENS_BAND_HZ, ClosedLoopAnalysis, analyze as analyze_loop
 from shfes_opt.analysis.metrics import modal_form_of, speed_metrics
-from shfes_opt.analysis.metrics import sweep as campbell_of
+from shfes_opt.analysis.metrics import campbell
 from shfes_opt.components.bearing import AXIS_NAMES
 from shfes_opt.control.controller import Controller
 from shfes_opt.inputs.data import record_name
@@ -68,7 +68,7 @@ class ClosedLoopResult(Result):
 
     def summary(self) -> dict:
         """The ``--json`` output of ``shfes-analyze --controller``."""
-        return dict(self.analysis.to_json(), controller=_controller_info(self.controller),
+        return dict(self.analysis.to_dict(), controller=_controller_info(self.controller),
                     model=_model_info(self.model))
 
     def heading(self) -> str:
@@ -263,5 +263,5 @@ def sweep(controller: Controller | PathLike, speeds_rpm, *, model: ModelParams |
     meta = {"model": model.name, "model_sha256": model.sha256, "controller": ctrl.name,
             "controller_sha256": ctrl.sha256}
     lins = {rpm: cl.linearize(to_rad_per_s(rpm)) for rpm in speeds}          # one linearisation per speed
-    camp = campbell_of(cl, speeds, metadata=meta, lins=lins)
+    camp = campbell(cl, speeds, metadata=meta, lins=lins)
     return SweepResult(model, ctrl, speeds, camp, _per_speed_table(cl, speeds, lins))

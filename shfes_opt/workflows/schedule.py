@@ -105,7 +105,8 @@ class ScheduleResult(Result):
         verdicts = self.verdicts or {}
         return {"designs": {f"{s:g}": {"chain": self.chain_of[s], "status": pts[s].status,
                                        "returned": pts[s].returned, "iterations": pts[s].iterations,
-                                       "wall_s": pts[s].wall_s, "worst_sensitivity_peak": float(pts[s].x[-1])}
+                                       "guarded_points": pts[s].guarded_points, "wall_s": pts[s].wall_s,
+                                       "worst_sensitivity_peak": float(pts[s].x[-1])}
                             for s in self.speeds_rpm},
                 "wall_s": self.wall_s, "jobs": self.jobs, "refinements_rpm": list(self.refinements_rpm),
                 "verification": {"speeds": int(self.grid_rpm.size) if self.grid_rpm is not None else 0,
@@ -116,7 +117,7 @@ class ScheduleResult(Result):
 
     def schedule_json(self) -> dict:
         """``schedule.json``: the schedule with its structure file and the claims it was verified for."""
-        return dict(self.gains.to_json(), structure_file="structure.toml", claims=self.claims)
+        return dict(self.gains.to_dict(), structure_file="structure.toml", claims=self.claims)
 
     def files(self) -> dict[str, bytes]:
         if not self.passed:

@@ -13,7 +13,7 @@ from matplotlib.figure import Figure
 
 from shfes_opt.analysis.check import Floors
 from shfes_opt.analysis.metrics import modal_form_of, speed_metrics
-from shfes_opt.components.bearing import AXIS_NAMES
+from shfes_opt.components.bearing import AXIS_NAMES, GROUPS
 from shfes_opt.control.controller import Controller
 from shfes_opt.inputs.data import DEFAULT_SPEC
 from shfes_opt.inputs.model import ModelParams
@@ -93,8 +93,9 @@ class TuneResult(Result):
 
     # ---- files ------------------------------------------------------------------------------------------------
     def summary(self) -> dict:
-        """``report.json``: the run, every constraint with its multiplier, the design point before and after
-        and the re-verification."""
+        """``report.json``: the run (IPOPT's status, the point returned, its iterations and the trial points
+        its guard refused), every constraint with the returned point's multiplier, the design point before and
+        after and the re-verification."""
         res, spec = self.solve, self.spec
         cons = [{"name": n, "value": float(g), "limit": 0.0, "holds": bool(g <= FEASIBILITY_TOL),
                  "multiplier": float(lam)} for n, g, lam in zip(res.names, res.g, res.lam_g)]
@@ -105,7 +106,8 @@ class TuneResult(Result):
                 "speeds_rpm": list(spec.speeds_rpm), "plants": {p.label: p.factors for p in spec.plants},
                 "variables": {v.name: float(x) for v, x in zip(spec.variables, res.theta[self.problem.free])},
                 "status": res.status, "success": res.success, "returned": res.returned,
-                "iterations": res.iterations, "wall_s": res.wall_s, "objective": res.objective,
+                "iterations": res.iterations, "guarded_points": res.guarded_points, "wall_s": res.wall_s,
+                "objective": res.objective,
                 "worst_sensitivity_peak": float(res.x[-1]),
                 "constraints_note": "each constraint is g <= 0: damping and decay as KS smooth maxima of normalised "
                                     "margins, sensitivity as |S(jw*)| - t at the peak frequencies, headroom as "
@@ -115,7 +117,7 @@ class TuneResult(Result):
                 "amplifier_voltage_amplitude_v": after.get("amplifier_voltage_amplitude_v"),
                 "amplifier_current_amplitude_a": after.get("amplifier_current_amplitude_a"),
                 "design_point_before": self.before, "design_point_after": self.after,
-                "verification": self.reverification.to_json() if self.reverification else None}
+                "verification": self.reverification.to_dict() if self.reverification else None}
 
     def files(self) -> dict[str, bytes]:
         """The result folder: ``controller.toml`` (its ``[claims]`` first), ``report.json``, the spec, the start
@@ -264,7 +266,7 @@ def _figures(cl_before: ClosedLoop, cl_after: ClosedLoop, rpm: float) -> dict[st
         ch = cl_after.plant.model.amplifier.channels()
         ax.scatter(x + 0.3, [ch[k].voltage_limit_v for k in (0, 2, 4)], marker="_", s=400, color="k",
                    label="voltage limit")
-        ax.set_xticks(x + 0.3, ["tilt", "radial", "axial"])
+        ax.set_xticks(x + 0.3, list(GROUPS))
         ax.set_ylabel("voltage amplitude [V]")
         ax.set_title(f"tuned: amplifier voltage per source at {rpm:g} rpm (sum bounds the peak)")
         ax.legend(fontsize=7)
