@@ -28,6 +28,7 @@ from shfes_opt.inputs.data import DATA, DEFAULT_MODEL, DEFAULT_SPEC, SCHEDULE_SP
 from shfes_opt.inputs.model import ModelParams, load_model
 from shfes_opt.inputs.params import InputError
 from shfes_opt.sim.scenario import load_scenario
+from shfes_opt.system.openloop import OpenLoopReport
 from shfes_opt.tuning.schedule import GainSchedule, load_schedule
 from shfes_opt.tuning.spec import TuningSpec, load_spec
 from shfes_opt.workflows.analyze import ClosedLoopResult, SweepResult, analyze, sweep
@@ -35,7 +36,6 @@ from shfes_opt.workflows.check import CheckReport, check
 from shfes_opt.workflows.schedule import ScheduleResult, schedule
 from shfes_opt.workflows.simulate import SimulationResult, simulate
 from shfes_opt.workflows.tune import NotMet, TuneResult, tune
-from shfes_opt.system.openloop import OpenLoopReport
 
 __version__ = "0.1.0"
 

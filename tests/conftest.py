@@ -6,10 +6,10 @@ from pathlib import Path
 
 import pytest
 
-from shfes_opt.system.closedloop import build_closed_loop
 from shfes_opt.control.controller import load_controller
 from shfes_opt.inputs.data import DEFAULT_MODEL
 from shfes_opt.inputs.model import load_model
+from shfes_opt.system.closedloop import build_closed_loop
 from shfes_opt.system.plant import build_plant
 
 

@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 from numpy.testing import assert_allclose
+from reference_freq import dense_freqresp
 from scipy import optimize
 
-from reference_freq import dense_freqresp
 from shfes_opt.numerics import iso14839
 from shfes_opt.numerics.margins import loop_margins
 from shfes_opt.numerics.modal import diagonal_peaks, modal_form

@@ -145,6 +145,7 @@ def test_analyze_and_simulate_run_a_controller_on_the_model_its_claims_name(tmp_
     """shfes-analyze and shfes-simulate build the plant a controller's claims name (results/tune-5000-near1 was
     tuned on the near-1 housing); --model overrides it; a controller without claims runs on the default."""
     import json
+
     from shfes_opt.cli.analyze import main as analyze_main
     from shfes_opt.cli.simulate import main as simulate_main
     near1_ctrl = str(TUNING.parent / "results" / "tune-5000-near1" / "controller.toml")

@@ -16,8 +16,8 @@ from scipy.signal import lsim
 
 from shfes_opt.analysis.metrics import analyze, harmonic_amplitudes
 from shfes_opt.cli.analyze import main as analyze_main
-from shfes_opt.system.closedloop import build_closed_loop
 from shfes_opt.control.blocks import CrossGains
+from shfes_opt.system.closedloop import build_closed_loop
 from shfes_opt.units import RPM
 
 W5000 = 5000 * RPM
@@ -233,9 +233,9 @@ def test_sweep_matches_an_independent_closed_loop_and_writes_a_reproducible_fold
     quantities the sweep reports, the rightmost real part and the least damping ratio below 1 kHz, are compared."""
     from scipy.optimize import linear_sum_assignment
 
-    from shfes_opt.numerics.poles import damping_ratios
     from shfes_opt.analysis.metrics import campbell
     from shfes_opt.control.controller import load_controller
+    from shfes_opt.numerics.poles import damping_ratios
     from shfes_opt.workflows.analyze import sweep as sweep_loop
     # Both sides are exact linearisations of the same loop in different state coordinates, so they differ only
     # by eigenvalue rounding: measured at most 2.1e-10 relative to |lambda| here (0, 2500, 5000 rpm; worst at

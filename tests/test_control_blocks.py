@@ -8,8 +8,17 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from shfes_opt.control.blocks import (CrossGains, DerivativeFilter, Digital, Lag, Lead, Lowpass, Notch, PDGains,
-                                      pd_matrices)
+from shfes_opt.control.blocks import (
+    CrossGains,
+    DerivativeFilter,
+    Digital,
+    Lag,
+    Lead,
+    Lowpass,
+    Notch,
+    PDGains,
+    pd_matrices,
+)
 
 
 def _realised_tf(block, s: np.ndarray, omega: float = 0.0) -> np.ndarray:

@@ -11,12 +11,17 @@ import pytest
 from scipy.optimize import fsolve
 
 from shfes_opt.analysis.metrics import modal_form_of, speed_metrics
-from shfes_opt.numerics.modal import modal_form
-from shfes_opt.system.closedloop import LIN_INPUTS, LIN_OUTPUTS, LinearClosedLoop, build_closed_loop
 from shfes_opt.components.eddy import fit_eddy, target_response
+from shfes_opt.numerics.modal import modal_form
+from shfes_opt.system.closedloop import (
+    LIN_INPUTS,
+    LIN_OUTPUTS,
+    LinearClosedLoop,
+    build_closed_loop,
+)
 from shfes_opt.system.exact_eddy import EddyDifference, exact_verdict
-from shfes_opt.units import RPM
 from shfes_opt.system.plant import build_plant
+from shfes_opt.units import RPM
 
 W5000 = 5000 * RPM
 

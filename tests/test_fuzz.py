@@ -32,9 +32,9 @@ from shfes_opt.cli.analyze import main as analyze_main
 from shfes_opt.cli.check import main as check_main
 from shfes_opt.cli.schedule import main as schedule_main
 from shfes_opt.cli.tune import main as tune_main
-from shfes_opt.output.files import require_finite
 from shfes_opt.inputs.data import DEFAULT_MODEL
 from shfes_opt.numerics.parallel import single_blas_thread
+from shfes_opt.output.files import require_finite
 
 ROOT = DEFAULT_MODEL.parent.parent
 MODEL_TEXT = DEFAULT_MODEL.read_text()
@@ -483,7 +483,11 @@ def test_a_model_that_cannot_be_evaluated_exits_3(tmp_path):
 def test_a_result_folder_with_nan_is_not_written(tmp_path):
     """The folder writer of shfes-tune and shfes-schedule refuses NaN or infinity in JSON, CSV and TOML files
     (the previous folder stays), and passes the committed results."""
-    from shfes_opt.output.files import NonFiniteOutput, require_finite_file, write_folder
+    from shfes_opt.output.files import (
+        NonFiniteOutput,
+        require_finite_file,
+        write_folder,
+    )
     for p in sorted(ROOT.glob("results/*/*")):
         if p.suffix in (".json", ".csv", ".toml"):
             require_finite_file(p.name, p.read_bytes())

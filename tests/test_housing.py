@@ -345,6 +345,7 @@ def test_member_sections_are_their_stated_sources(path):
     in^2, inertias in^4), the plate strips frame.rectangular_section of their thickness and width (the near-1
     hangers' width the wall's arc per hanger, from bearing_radius_m)."""
     import re
+
     from shfes_opt.components.frame import rectangular_section
     from shfes_opt.inputs.params import read_toml
     h = read_toml(path)[0]["housing"]

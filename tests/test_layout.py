@@ -1,5 +1,6 @@
-"""The package's import graph: no cycles among shfes_opt's modules, and no project import hidden inside a
-function (where it would hide a cycle)."""
+"""The package's import graph: no cycles among shfes_opt's modules, and no import hidden inside a function (a
+project import there would hide a cycle; any other, a dependency the module's header does not show) except the
+optional heavy dependencies named in OPTIONAL."""
 
 from __future__ import annotations
 
@@ -9,6 +10,8 @@ from pathlib import Path
 import shfes_opt
 
 PACKAGE = Path(shfes_opt.__file__).parent
+#: Top-level packages a function may import itself: optional extras, not installed by default (none yet).
+OPTIONAL: frozenset[str] = frozenset()
 
 
 def _modules() -> dict[str, Path]:
@@ -28,7 +31,7 @@ def _type_checking(node: ast.If) -> bool:
 
 def _imports(path: Path, modules: dict) -> tuple[set[str], list[tuple[int, str]]]:
     """Project modules ``path`` imports at run time (``if TYPE_CHECKING`` blocks excluded), and the
-    (line, module) of those imported inside a function."""
+    (line, module) of every import inside a function but the OPTIONAL ones."""
     tree = ast.parse(path.read_text())
     found: set[str] = set()
     nested: list[tuple[int, str]] = []
@@ -48,8 +51,8 @@ def _imports(path: Path, modules: dict) -> tuple[set[str], list[tuple[int, str]]
                 for n in names:
                     if n in modules:
                         found.add(n)
-                        if in_function:
-                            nested.append((child.lineno, n))
+                if in_function and names and names[0].split(".")[0] not in OPTIONAL:
+                    nested.append((child.lineno, names[0]))
             inner = in_function or isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
             visit(child, inner)
     visit(tree, False)
@@ -120,6 +123,17 @@ def test_no_import_cycles():
     assert _cycles(graph) == []
 
 
-def test_no_project_imports_inside_functions():
+def test_no_imports_inside_functions():
     _, nested = _graph()
     assert nested == {}
+
+
+def test_nested_imports_are_found(tmp_path):
+    """The finder itself: an import inside a function (project or not) is reported, a module-level one and one
+    under ``if TYPE_CHECKING`` are not."""
+    src = tmp_path / "m.py"
+    src.write_text("import os\nfrom typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    import shfes_opt.units\n"
+                   "def f():\n    import json\n    from shfes_opt.units import RPM\n    return RPM\n")
+    found, nested = _imports(src, {"shfes_opt.units": None})
+    assert found == {"shfes_opt.units"}
+    assert nested == [(6, "json"), (7, "shfes_opt.units")]

@@ -11,8 +11,12 @@ from scipy.optimize import linear_sum_assignment
 
 from shfes_opt.analysis.metrics import modal_form_of
 from shfes_opt.numerics.modal import block_eigvals, diagonal_peaks
+from shfes_opt.system.symmetry import (
+    closed_loop_basis,
+    describe_mode,
+    rotation_operator,
+)
 from shfes_opt.units import RPM
-from shfes_opt.system.symmetry import closed_loop_basis, describe_mode, rotation_operator
 
 SPEEDS_RPM = (0.0, 1234.0, 5000.0)
 

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from shfes_opt.units import RPM
 from shfes_opt.system.plant import build_plant
+from shfes_opt.units import RPM
 
 
 def _f(plant, x, v=None, r=None, fi=None, w=0.0):

@@ -16,9 +16,13 @@ from shfes_opt.control.controller import load_controller
 from shfes_opt.inputs.data import DEFAULT_MODEL
 from shfes_opt.inputs.model import load_model
 from shfes_opt.inputs.params import InputError, read_toml
-from shfes_opt.inputs.ranges import CONTROLLER_RANGES, MODEL_RANGES, SCENARIO_RANGES, SPEC_RANGES
-from shfes_opt.tuning.spec import provenance_key
-from shfes_opt.tuning.spec import load_spec
+from shfes_opt.inputs.ranges import (
+    CONTROLLER_RANGES,
+    MODEL_RANGES,
+    SCENARIO_RANGES,
+    SPEC_RANGES,
+)
+from shfes_opt.tuning.spec import load_spec, provenance_key
 
 ROOT = DEFAULT_MODEL.parent.parent
 FILES = sorted([*ROOT.glob("models/*.toml"), *ROOT.glob("tuning/*.toml"), *ROOT.glob("results/*/*.toml")])

@@ -7,14 +7,12 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import pytest
 import scipy.linalg as sla
 from scipy.integrate import solve_ivp
 
-import casadi as ca
-
-from shfes_opt.system.closedloop import build_closed_loop
 from shfes_opt.cli.simulate import main as simulate_main
 from shfes_opt.components.bearing import AXIS_GROUPS
 from shfes_opt.control.blocks import bilinear
@@ -24,11 +22,12 @@ from shfes_opt.sim.coil import coil_correction, coil_exact
 from shfes_opt.sim.discrete import build_discrete
 from shfes_opt.sim.loop import LoopSettings, SampledLoop
 from shfes_opt.sim.modal_step import modal_step
-from shfes_opt.sim.reference import reference_run
 from shfes_opt.sim.prepare import prepare, settled_sensors
-from shfes_opt.workflows.simulate import simulate
+from shfes_opt.sim.reference import reference_run
 from shfes_opt.sim.run import RunInputs, rest_state, run
 from shfes_opt.sim.scenario import load_scenario
+from shfes_opt.system.closedloop import build_closed_loop
+from shfes_opt.workflows.simulate import simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 TUNED = ROOT / "results" / "tune-5000" / "controller.toml"

@@ -15,16 +15,23 @@ from types import SimpleNamespace
 import casadi as ca
 import numpy as np
 import pytest
-
 from reference_freq import sensitivity_peaks
+
 from shfes_opt.cli.tune import main as tune_main
-from shfes_opt.system.closedloop import build_closed_loop
 from shfes_opt.control.controller import load_controller
-from shfes_opt.units import RPM
+from shfes_opt.system.closedloop import build_closed_loop
 from shfes_opt.tuning import nlp
 from shfes_opt.tuning.goals import MaxSensitivity, MinDecay
-from shfes_opt.tuning.nlp import FEASIBILITY_TOL, SolveResult, TuningProblem, _Progress, case_eval, solve
+from shfes_opt.tuning.nlp import (
+    FEASIBILITY_TOL,
+    SolveResult,
+    TuningProblem,
+    _Progress,
+    case_eval,
+    solve,
+)
 from shfes_opt.tuning.spec import load_spec, provenance_key
+from shfes_opt.units import RPM
 
 TUNING = Path(__file__).resolve().parent.parent / "tuning"
 
@@ -409,6 +416,7 @@ def test_decentralised_twin_is_unstable_whatever_the_refinement(model, plant):
     """The tuned controller with its cross terms at zero, 5000 rpm: unstable with the exact eddy response
     for fit orders 6 and 12 and the full housing (the paper's decentralised failure, notches in place)."""
     import dataclasses
+
     from shfes_opt.analysis.metrics import speed_metrics
     from shfes_opt.control.blocks import CrossGains
     from shfes_opt.system.plant import build_plant

@@ -14,11 +14,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from shfes_opt.analysis.metrics import F_CAP_HZ, speed_metrics
+from shfes_opt.components.bearing import AXIS_NAMES
+from shfes_opt.control.controller import CLAIMABLE_FLOORS
 from shfes_opt.numerics.iso14839 import zone as iso_zone
 from shfes_opt.numerics.iso14839 import zone_at_most, zone_limit
 from shfes_opt.system.closedloop import ClosedLoop
-from shfes_opt.components.bearing import AXIS_NAMES
-from shfes_opt.control.controller import CLAIMABLE_FLOORS
 from shfes_opt.system.symmetry import describe_mode
 
 

@@ -18,20 +18,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shfes_opt.numerics.campbell import CampbellSweep, campbell_sweep
-from shfes_opt.numerics.margins import Margins, loop_margins
-from shfes_opt.numerics.iso14839 import zone
-from shfes_opt.numerics.modal import ModalForm, PeakResult, diagonal_peaks, modal_form
-from shfes_opt.numerics.poles import damping_ratios
-from shfes_opt.system.symmetry import closed_loop_basis
-from shfes_opt.system.closedloop import LIN_OUTPUTS, ClosedLoop, LinearClosedLoop
 from shfes_opt.components.bearing import AXIS_NAMES
 from shfes_opt.components.rotor import imbalance_phasor
-from shfes_opt.system.exact_eddy import ExactEddyResult
-from shfes_opt.system.exact_eddy import exact_verdict
 from shfes_opt.inputs.model import ModelParams
-from shfes_opt.units import RPM
-from shfes_opt.units import to_rad_per_s
+from shfes_opt.numerics.campbell import CampbellSweep, campbell_sweep
+from shfes_opt.numerics.iso14839 import zone
+from shfes_opt.numerics.margins import Margins, loop_margins
+from shfes_opt.numerics.modal import ModalForm, PeakResult, diagonal_peaks, modal_form
+from shfes_opt.numerics.poles import damping_ratios
+from shfes_opt.system.closedloop import LIN_OUTPUTS, ClosedLoop, LinearClosedLoop
+from shfes_opt.system.exact_eddy import ExactEddyResult, exact_verdict
+from shfes_opt.system.symmetry import closed_loop_basis
+from shfes_opt.units import RPM, to_rad_per_s
 
 F_CAP_HZ = 1000.0
 SENS_BAND_HZ = (0.1, 5000.0)

@@ -21,11 +21,10 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
-from shfes_opt.inputs.params import FILE_KEY, read_input_file
+from shfes_opt.inputs.params import FILE_KEY, InputError, one_line, read_input_file
 from shfes_opt.output.files import NonFiniteOutput, OutFolderError, first_nonfinite
 from shfes_opt.system.plant import build_plant
 from shfes_opt.workflows.common import MAX_OVERSPEED, claimed_model_file
-from shfes_opt.inputs.params import InputError, one_line
 
 EXIT_BAD_INPUT = 2
 EXIT_EVALUATION = 3
@@ -131,7 +130,8 @@ def check_speed(flag: str, rpm: float, rated: float, *, positive: bool = False) 
     the model's rated speed ``rated`` [rpm]."""
     top = MAX_OVERSPEED * rated
     if not (math.isfinite(rpm) and (rpm > 0 if positive else rpm >= 0) and rpm <= top):
-        raise UsageError(f"{flag} = {rpm!r}: must be in {'(0' if positive else '[0'}, {top:g}] rpm ({MAX_OVERSPEED:g} x "
+        raise UsageError(f"{flag} = {rpm!r}: must be in {'(0' if positive else '[0'}, {top:g}] rpm "
+                         f"({MAX_OVERSPEED:g} x "
                          f"the model's rated {rated:g} rpm)")
     return rpm
 

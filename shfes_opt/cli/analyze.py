@@ -10,12 +10,30 @@ import sys
 import numpy as np
 
 from shfes_opt.analysis.check import speed_grid
-from shfes_opt.cli import (MAX_GRID_POINTS, MAX_OVERSPEED, Parser, UsageError, build_plant_checked, check_grid,
-                           check_speed, emit_json, emit_text, model_file, run, stage)
+from shfes_opt.cli import (
+    MAX_GRID_POINTS,
+    MAX_OVERSPEED,
+    Parser,
+    UsageError,
+    build_plant_checked,
+    check_grid,
+    check_speed,
+    emit_json,
+    emit_text,
+    model_file,
+    run,
+    stage,
+)
 from shfes_opt.control.controller import load_controller
 from shfes_opt.inputs.data import DEFAULT_MODEL, record_name
-from shfes_opt.inputs.model import (AMPLIFIER_OPTIONS, EDDY_OPTIONS, HOUSING_OPTIONS, MAX_EDDY_ORDER, SENSOR_OPTIONS,
-                                    load_model)
+from shfes_opt.inputs.model import (
+    AMPLIFIER_OPTIONS,
+    EDDY_OPTIONS,
+    HOUSING_OPTIONS,
+    MAX_EDDY_ORDER,
+    SENSOR_OPTIONS,
+    load_model,
+)
 from shfes_opt.numerics.parallel import single_blas_thread
 from shfes_opt.output.files import locked_out_folder, write_folder
 from shfes_opt.tuning.schedule import load_schedule

@@ -14,8 +14,19 @@ import argparse
 import math
 import sys
 
-from shfes_opt.cli import (MAX_GRID_POINTS, MAX_OVERSPEED, Parser, UsageError, build_plant_checked, check_grid,
-                           check_input_file, check_speed, emit_text, run, stage)
+from shfes_opt.cli import (
+    MAX_GRID_POINTS,
+    MAX_OVERSPEED,
+    Parser,
+    UsageError,
+    build_plant_checked,
+    check_grid,
+    check_input_file,
+    check_speed,
+    emit_text,
+    run,
+    stage,
+)
 from shfes_opt.inputs.data import DEFAULT_MODEL, record_name
 from shfes_opt.inputs.model import MAX_EDDY_ORDER, load_model
 from shfes_opt.numerics.parallel import single_blas_thread

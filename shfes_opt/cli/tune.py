@@ -19,19 +19,20 @@ import sys
 from pathlib import Path
 
 from shfes_opt.cli import MAX_OVERSPEED, Parser, UsageError, check_speed, run, stage
-from shfes_opt.workflows.common import rated_rpm
 from shfes_opt.inputs.data import DEFAULT_MODEL, DEFAULT_SPEC, record_name
 from shfes_opt.inputs.model import load_model
 from shfes_opt.numerics.parallel import single_blas_thread
 from shfes_opt.output.files import locked_out_folder, write_folder
 from shfes_opt.tuning.spec import load_spec
+from shfes_opt.workflows.common import rated_rpm
 from shfes_opt.workflows.tune import TuneResult, tune
 
 
 def _parser() -> argparse.ArgumentParser:
     p = Parser(prog="shfes-tune", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--speed", type=float,
-                   help=f"design speed [rpm] (default: the spec's; at most {MAX_OVERSPEED:g} x the model's rated speed)")
+                   help=f"design speed [rpm] (default: the spec's; at most {MAX_OVERSPEED:g} x the model's rated "
+                        "speed)")
     p.add_argument("--spec", default=str(DEFAULT_SPEC),
                    help=f"tuning specification [default: the shipped {record_name(DEFAULT_SPEC)}]")
     p.add_argument("--from", dest="start", metavar="CONTROLLER",

@@ -62,6 +62,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 import scipy.linalg as sla
 
+from shfes_opt.components.bearing import AXIS_NAMES
 from shfes_opt.components.frame import (
     BeamSection,
     local_mass,
@@ -69,7 +70,6 @@ from shfes_opt.components.frame import (
     rotation_matrix,
     transformation_matrix,
 )
-from shfes_opt.components.bearing import AXIS_NAMES
 from shfes_opt.components.validation import require
 
 __all__ = [

@@ -14,7 +14,12 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.optimize as sopt
 
-from shfes_opt.components.housing import HousingModel, HousingParams, build_housing, modal_damping_ratios
+from shfes_opt.components.housing import (
+    HousingModel,
+    HousingParams,
+    build_housing,
+    modal_damping_ratios,
+)
 from shfes_opt.components.validation import require
 
 __all__ = [

@@ -20,7 +20,6 @@ import numpy as np
 
 from shfes_opt.components.validation import require
 
-
 #: Gravity [m/s^2], to the three figures the housing's calibration load (5443 kg x 9.81 m/s^2) was fitted with.
 GRAVITY_M_PER_S2 = 9.81
 

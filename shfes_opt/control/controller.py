@@ -19,8 +19,17 @@ import casadi as ca
 import numpy as np
 
 from shfes_opt.components.bearing import AXIS_GROUPS, GROUPS
-from shfes_opt.control.blocks import (CrossGains, DerivativeFilter, Digital, Lag, Lead, Lowpass, Notch, PDGains,
-                                      pd_matrices)
+from shfes_opt.control.blocks import (
+    CrossGains,
+    DerivativeFilter,
+    Digital,
+    Lag,
+    Lead,
+    Lowpass,
+    Notch,
+    PDGains,
+    pd_matrices,
+)
 from shfes_opt.inputs.params import InputError, Provenance, Section, open_parameter_file
 from shfes_opt.inputs.ranges import CONTROLLER_RANGES
 

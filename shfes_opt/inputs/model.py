@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from shfes_opt.components.amplifier import AmplifierChannel
-from shfes_opt.components.bearing import AXIS_GROUPS, BearingParams, GROUPS
+from shfes_opt.components.bearing import AXIS_GROUPS, GROUPS, BearingParams
 from shfes_opt.components.catcher import CatcherParams
 from shfes_opt.components.eddy import EddyParams
 from shfes_opt.components.housing import MEMBER_GROUPS, HousingParams

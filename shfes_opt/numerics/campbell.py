@@ -31,12 +31,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib.figure import Figure
+from numpy.typing import ArrayLike, NDArray
 
 from shfes_opt.numerics.poles import damping_ratios
 from shfes_opt.output.files import write_bytes_atomic
 from shfes_opt.units import to_rad_per_s
-from matplotlib.figure import Figure
-from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
     "FORWARD",

@@ -28,10 +28,10 @@ import numpy as np
 
 from shfes_opt.components.catcher import CatcherParams, contact_force, contact_margin
 from shfes_opt.control.controller import Controller, sensor_scaling
-from shfes_opt.system.plant import Plant
 from shfes_opt.sim.coil import coil_correction
 from shfes_opt.sim.discrete import DiscreteController, build_discrete
 from shfes_opt.sim.modal_step import ModalStep, modal_step
+from shfes_opt.system.plant import Plant
 
 #: The numbers of one discretisation that the compiled step takes as inputs.
 PARAMETERS = ("phi", "gamma_v", "gamma_rare", "c_sample", "c_velocity", "w_out", "w_in",

@@ -11,9 +11,16 @@ import time
 
 import casadi as ca
 import numpy as np
+from scipy.integrate import solve_ivp
 
 from shfes_opt.components.catcher import contact_force
-from shfes_opt.sim.loop import RECORD, SampledLoop, _imbalance_map, _runout_map, exo_state
+from shfes_opt.sim.loop import (
+    RECORD,
+    SampledLoop,
+    _imbalance_map,
+    _runout_map,
+    exo_state,
+)
 from shfes_opt.sim.run import RunInputs, TimeSeries
 
 
@@ -64,7 +71,6 @@ def reference_run(loop: SampledLoop, inputs: RunInputs, method: str = "cvodes", 
         step = ca.integrator("step", "cvodes", {"x": x, "t": t, "p": p, "ode": xdot}, 0.0, ts,
                              {"abstol": atol, "reltol": rtol, "max_num_steps": 100000})
     else:
-        from scipy.integrate import solve_ivp
         f_num = ca.Function("f", [t, x, p], [xdot])
         j_num = ca.Function("j", [t, x, p], [ca.jacobian(xdot, x)])
 

@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-
 from matplotlib.figure import Figure
 
 from shfes_opt.components.bearing import AXIS_NAMES

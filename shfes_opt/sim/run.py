@@ -15,12 +15,12 @@ from typing import Callable
 
 import casadi as ca
 import numpy as np
+from tqdm import tqdm
 
 from shfes_opt.components.catcher import CatcherParams
-from shfes_opt.system.plant import Plant
 from shfes_opt.sim.loop import PARAMETERS, RECORD, SampledLoop, exo_state
+from shfes_opt.system.plant import Plant
 from shfes_opt.units import RPM
-
 
 
 @dataclass
@@ -118,7 +118,6 @@ def run(loop: SampledLoop, inputs: RunInputs, progress: bool = False) -> TimeSer
     i_record = f.index_out("record")
     bar = None
     if progress:
-        from tqdm import tqdm
         bar = tqdm(total=n_total, unit="sample", desc="simulating", leave=False)
     start = time.perf_counter()
     for c in range(n_chunks):

@@ -27,11 +27,11 @@ from scipy.optimize import minimize
 
 from shfes_opt.components.bearing import AXIS_NAMES
 from shfes_opt.components.housing_modes import static_sag
+from shfes_opt.numerics.poles import oscillatory
 from shfes_opt.sim.loop import SampledLoop
 from shfes_opt.sim.run import TimeSeries
 from shfes_opt.system.closedloop import build_closed_loop
 from shfes_opt.units import to_rpm
-from shfes_opt.numerics.poles import oscillatory
 
 GROWTH_TOL = 1.05
 

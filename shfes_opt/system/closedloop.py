@@ -19,10 +19,10 @@ import casadi as ca
 import control
 import numpy as np
 
-from shfes_opt.numerics.poles import eigenvalues
 from shfes_opt.components.amplifier import clip
 from shfes_opt.components.bearing import AXIS_NAMES
 from shfes_opt.control.controller import Controller, sensor_scaling
+from shfes_opt.numerics.poles import eigenvalues
 from shfes_opt.system.plant import Plant
 from shfes_opt.system.symmetry import structural_basis
 

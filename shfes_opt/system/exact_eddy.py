@@ -37,11 +37,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from shfes_opt.components.bearing import AXIS_GROUPS, GROUPS
+from shfes_opt.components.eddy import EddyFit, model_response
 from shfes_opt.numerics.modal import ModalForm, ModalTransfer
 from shfes_opt.numerics.poles import oscillatory, sorted_poles
 from shfes_opt.system.closedloop import LinearClosedLoop
-from shfes_opt.components.bearing import AXIS_GROUPS, GROUPS
-from shfes_opt.components.eddy import EddyFit, model_response
 
 #: Phase step [rad] between neighbouring samples of chi below which the count trusts the principal value.
 MAX_PHASE_STEP = 0.5

@@ -96,7 +96,8 @@ class OpenLoopReport(Result):
                   f"{'re':>14s} {'im':>14s} {'|s|/2pi [Hz]':>13s}"]
         for p in shown:
             lines.append(f"{p.real:14.4f} {p.imag:14.4f} {abs(p) / (2 * np.pi):13.2f}")
-        lines.append(f"assumed values in this model: {len(self.assumptions)} (see the model file and docs/assumptions.md)")
+        lines.append(f"assumed values in this model: {len(self.assumptions)} (see the model file and "
+                     "docs/assumptions.md)")
         return "\n".join(lines)
 
     def files(self) -> dict[str, bytes]:

@@ -22,8 +22,8 @@ sensor          sensor output voltages [V]                                  Eq. 
 Inputs: ``v_cmd`` (5 controller voltage commands [V]), ``runout`` (5, [rad, m], Eq. 20), ``f_imbalance``
 (5 generalised forces on the rotor [N m, N], Eq. 14), ``omega`` (spin speed [rad/s]) and ``d_eddy`` (5, [A]: an
 additive perturbation of the eddy-filtered current of Eq. (5), zero in operation; it is where the exact-eddy
-verification, :mod:`shfes_opt.system.exact_eddy`, closes the difference between the fitted and the exact response). The operating point
-is the levitated equilibrium: every state and input zero, amplifiers unsaturated.
+verification, :mod:`shfes_opt.system.exact_eddy`, closes the difference between the fitted and the exact response).
+The operating point is the levitated equilibrium: every state and input zero, amplifiers unsaturated.
 """
 
 from __future__ import annotations
@@ -34,15 +34,20 @@ from functools import cached_property
 import casadi as ca
 import numpy as np
 
-from shfes_opt.numerics.poles import eigenvalues
 from shfes_opt.components import amplifier as amp
 from shfes_opt.components import housing as hsg
 from shfes_opt.components import housing_modes
-from shfes_opt.components.bearing import AXIS_GROUPS, GROUPS, bearing_force, eddy_state_space
+from shfes_opt.components.bearing import (
+    AXIS_GROUPS,
+    GROUPS,
+    bearing_force,
+    eddy_state_space,
+)
 from shfes_opt.components.eddy import EddyFit, fit_eddy
 from shfes_opt.components.sensor import sensor_lag, sensor_reading
 from shfes_opt.components.stator import stator_coordinates
 from shfes_opt.inputs.model import ModelParams
+from shfes_opt.numerics.poles import eigenvalues
 
 INPUT_NAMES = ("x", "v_cmd", "runout", "f_imbalance", "omega", "d_eddy")
 OUTPUT_NAMES = ("xdot", "u_sensor", "v_amp", "i_coil", "q_rotor", "q_bearing", "f_bearing")

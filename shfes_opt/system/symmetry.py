@@ -18,8 +18,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 import scipy.sparse as sp
 
-from shfes_opt.numerics.modal import SYMMETRY_RTOL, SymmetryBasis, commutes
 from shfes_opt.components.bearing import AXIS_GROUPS
+from shfes_opt.numerics.modal import SYMMETRY_RTOL, SymmetryBasis, commutes
 
 if TYPE_CHECKING:                      # annotations only: closedloop imports this module
     from shfes_opt.system.closedloop import ClosedLoop

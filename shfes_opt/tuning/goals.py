@@ -25,7 +25,12 @@ from shfes_opt.components.bearing import AXIS_GROUPS, GROUPS
 from shfes_opt.numerics.modal import ModalForm, diagonal_peaks
 from shfes_opt.numerics.poles import damping_ratios, oscillatory
 from shfes_opt.system.closedloop import ClosedLoop, LinearClosedLoop
-from shfes_opt.tuning.derivatives import SparseDerivative, block_solve, eigen_derivatives, transfer_derivative
+from shfes_opt.tuning.derivatives import (
+    SparseDerivative,
+    block_solve,
+    eigen_derivatives,
+    transfer_derivative,
+)
 
 #: Representative axes of the three groups, each group's first (theta_y, y mirror theta_x, x by the quarter-turn
 #: symmetry).

@@ -31,13 +31,13 @@ import casadi as ca
 import numpy as np
 
 from shfes_opt.analysis.metrics import modal_form_of
-from shfes_opt.system.closedloop import build_closed_loop
 from shfes_opt.inputs.model import ModelParams
-from shfes_opt.units import RPM
+from shfes_opt.system.closedloop import build_closed_loop
 from shfes_opt.system.plant import build_plant
 from shfes_opt.tuning.derivatives import LoopDerivatives
-from shfes_opt.tuning.goals import MaxSensitivity, CaseEval
+from shfes_opt.tuning.goals import CaseEval, MaxSensitivity
 from shfes_opt.tuning.spec import TuningSpec
+from shfes_opt.units import RPM
 
 
 @dataclass

@@ -5,7 +5,8 @@ parameter that is positive at every design point (gains, frequencies, widths), t
 (the cross terms). Between two neighbouring designs each parameter therefore moves monotonically from one tuned
 value to the next, a geometric mean halfway for gains; nothing about that interpolation guarantees stability, so
 the schedule is verified every 10 rpm across the whole range, between the design points as at them
-(:func:`shfes_opt.analysis.check.check` with the schedule as a function of speed). Outside the range the end designs hold.
+(:func:`shfes_opt.analysis.check.check` with the schedule as a function of speed). Outside the range the end
+designs hold.
 
 File (``schedule.json``)::
 

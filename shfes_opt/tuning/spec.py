@@ -35,12 +35,18 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from shfes_opt.components.bearing import GROUPS
 from shfes_opt.control.controller import Controller, load_controller
 from shfes_opt.inputs.model import ModelParams
 from shfes_opt.inputs.params import InputError, Provenance, Section, open_parameter_file
 from shfes_opt.inputs.ranges import CONTROLLER_RANGES, SPEC_RANGES
-from shfes_opt.tuning.goals import AmplifierHeadroom, Goal, MaxSensitivity, MinDamping, MinDecay
-from shfes_opt.components.bearing import GROUPS
+from shfes_opt.tuning.goals import (
+    AmplifierHeadroom,
+    Goal,
+    MaxSensitivity,
+    MinDamping,
+    MinDecay,
+)
 
 PLANT_FACTORS = ("kp", "ki", "inductance", "eddy_lag")
 

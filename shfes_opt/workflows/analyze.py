@@ -10,9 +10,15 @@ from dataclasses import dataclass, field
 import numpy as np
 from matplotlib.figure import Figure
 
-from shfes_opt.analysis.metrics import F_CAP_HZ, SENS_BAND_HZ, ClosedLoopAnalysis, analyze as analyze_loop
-from shfes_opt.analysis.metrics import modal_form_of, speed_metrics
-from shfes_opt.analysis.metrics import campbell
+from shfes_opt.analysis.metrics import (
+    F_CAP_HZ,
+    SENS_BAND_HZ,
+    ClosedLoopAnalysis,
+    campbell,
+    modal_form_of,
+    speed_metrics,
+)
+from shfes_opt.analysis.metrics import analyze as analyze_loop
 from shfes_opt.components.bearing import AXIS_NAMES
 from shfes_opt.control.controller import Controller
 from shfes_opt.inputs.data import record_name
@@ -26,8 +32,14 @@ from shfes_opt.system.openloop import OpenLoopReport, open_loop_report
 from shfes_opt.system.plant import Plant, build_plant
 from shfes_opt.tuning.schedule import GainSchedule
 from shfes_opt.units import to_rad_per_s
-from shfes_opt.workflows.common import (PathLike, as_controller, as_model, as_schedule, claimed_model_file,
-                                        require_speed)
+from shfes_opt.workflows.common import (
+    PathLike,
+    as_controller,
+    as_model,
+    as_schedule,
+    claimed_model_file,
+    require_speed,
+)
 
 #: Highest frequency of the sweep's Campbell diagram [Hz].
 CAMPBELL_F_MAX_HZ = 400.0

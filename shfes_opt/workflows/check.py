@@ -11,7 +11,8 @@ from typing import Callable
 import numpy as np
 from matplotlib.figure import Figure
 
-from shfes_opt.analysis.check import CheckResult, Floors, check as check_loop, speed_grid
+from shfes_opt.analysis.check import CheckResult, Floors, speed_grid
+from shfes_opt.analysis.check import check as check_loop
 from shfes_opt.control.controller import Controller
 from shfes_opt.inputs.data import record_name
 from shfes_opt.inputs.model import ModelParams
@@ -20,8 +21,15 @@ from shfes_opt.output.files import json_bytes, png_bytes
 from shfes_opt.system.closedloop import build_closed_loop
 from shfes_opt.system.plant import Plant, build_plant
 from shfes_opt.tuning.schedule import GainSchedule
-from shfes_opt.workflows.common import (PathLike, Result, as_controller, as_model, as_schedule,
-                                        claimed_model_file, require_speed)
+from shfes_opt.workflows.common import (
+    PathLike,
+    Result,
+    as_controller,
+    as_model,
+    as_schedule,
+    claimed_model_file,
+    require_speed,
+)
 
 #: The speed range checked when neither the call nor the claims give one [rpm]: the paper's operating range.
 DEFAULT_RANGE_RPM = (2500.0, 5000.0)
@@ -69,7 +77,8 @@ def plan_check(target: Controller | GainSchedule | PathLike, from_rpm: float | N
 
     def get(value, key, default):
         return value if value is not None else claims.get(key, default)
-    floors = Floors(min_damping=get(min_damping, "min_damping", Floors.min_damping), zone=get(zone, "zone", Floors.zone),
+    floors = Floors(min_damping=get(min_damping, "min_damping", Floors.min_damping),
+                    zone=get(zone, "zone", Floors.zone),
                     headroom=get(headroom, "headroom", Floors.headroom), exact_eddy=exact_eddy,
                     checks=tuple(claims.get("floors", Floors.checks)))
     return CheckPlan(controller, theta, claimed_model_file(model, controller.claims, controller.path),

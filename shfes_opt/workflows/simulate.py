@@ -21,7 +21,13 @@ from shfes_opt.sim.scenario import Scenario, load_scenario
 from shfes_opt.sim.summary import growth_fit, linear_verdict, summarise
 from shfes_opt.tuning.schedule import GainSchedule
 from shfes_opt.units import to_rpm
-from shfes_opt.workflows.common import PathLike, as_controller, as_model, as_schedule, claimed_model_file
+from shfes_opt.workflows.common import (
+    PathLike,
+    as_controller,
+    as_model,
+    as_schedule,
+    claimed_model_file,
+)
 
 #: Integration methods: ``modal`` the exact modal step with the amplifier clip solved exactly per coil (the
 #: default), ``cvodes`` CasADi's CVODES over every sample (constant speed only; slow, the reference).

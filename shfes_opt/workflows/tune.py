@@ -21,7 +21,14 @@ from shfes_opt.numerics.iso14839 import zone
 from shfes_opt.output.files import json_bytes, png_bytes
 from shfes_opt.system.closedloop import ClosedLoop, build_closed_loop
 from shfes_opt.system.plant import build_plant
-from shfes_opt.tuning.claims import Reverification, claims, claims_toml, reverify, spec_floors, tuned_controller
+from shfes_opt.tuning.claims import (
+    Reverification,
+    claims,
+    claims_toml,
+    reverify,
+    spec_floors,
+    tuned_controller,
+)
 from shfes_opt.tuning.nlp import FEASIBILITY_TOL, SolveResult, TuningProblem, solve
 from shfes_opt.tuning.spec import TuningSpec, load_spec
 from shfes_opt.units import to_rad_per_s
@@ -39,9 +46,10 @@ class NotMet(ValueError):
 class TuneResult(Result):
     """A tuning run: the solve, the tuned controller and its re-verification, the design point before and after.
 
-    ``passed`` is True when every constraint holds at the point returned (optimal, or where IPOPT stopped short
-    of optimality at a point meeting them all: ``status`` says which) and the re-verification passed; only then
-    are ``controller``, ``reverification`` and the summaries set, and only then can it be saved.
+    ``solved`` is True when every constraint holds at the point returned (optimal, or where IPOPT stopped short
+    of optimality at a point meeting them all: ``status`` says which); then ``controller``, ``floors`` and
+    ``reverification`` are set. ``passed`` is True when the re-verification passed too; then the design point
+    ``before`` and ``after`` and the ``loops`` are set, and only then can the result be saved or plotted.
     """
 
     spec: TuningSpec
