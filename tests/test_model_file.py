@@ -105,6 +105,7 @@ def test_readme_lists_every_assumption(model):
     number of the simulation scenarios under tuning/ is in the scenario table of docs/simulation.md."""
     from shfes_opt.control.controller import load_controller
     from shfes_opt.inputs.params import read_toml
+    from shfes_opt.inputs.uncertainty import load_uncertainty
     from shfes_opt.sim.scenario import load_scenario
     from shfes_opt.tuning.spec import load_spec
     root = DEFAULT_MODEL.parent.parent
@@ -113,7 +114,8 @@ def test_readme_lists_every_assumption(model):
     keys = [("assumptions.md", p.key) for p in model.assumptions()]
     for f in sorted((root / "tuning").glob("*.toml")):
         data = read_toml(f)[0]
-        load = load_spec if "spec" in data else load_scenario if "scenario" in data else load_controller
+        load = (load_spec if "spec" in data else load_scenario if "scenario" in data
+                else load_uncertainty if "uncertainty" in data else load_controller)
         doc = "simulation.md" if load is load_scenario else "assumptions.md"
         keys += [(doc, p.key) for p in load(f).provenance if p.kind == "assumed"]
     missing = [(doc, k) for doc, k in keys if f"`{k}`" not in tables[doc]]

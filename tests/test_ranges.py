@@ -21,6 +21,7 @@ from shfes_opt.inputs.ranges import (
     MODEL_RANGES,
     SCENARIO_RANGES,
     SPEC_RANGES,
+    UNCERTAINTY_RANGES,
 )
 from shfes_opt.tuning.spec import load_spec, provenance_key
 
@@ -30,7 +31,7 @@ FILES = sorted([*ROOT.glob("models/*.toml"), *ROOT.glob("tuning/*.toml"), *ROOT.
 
 def _kind(data: dict) -> str:
     return ("model" if "model" in data else "spec" if "spec" in data else "scenario" if "scenario" in data
-            else "controller")
+            else "uncertainty" if "uncertainty" in data else "controller")
 
 
 def _leaves(data, prefix=""):
@@ -56,7 +57,7 @@ def _numbers(path: Path):
     data = read_toml(path)[0]
     kind = _kind(data)
     table = {"model": MODEL_RANGES, "controller": CONTROLLER_RANGES, "spec": SPEC_RANGES,
-             "scenario": SCENARIO_RANGES}[kind]
+             "scenario": SCENARIO_RANGES, "uncertainty": UNCERTAINTY_RANGES}[kind]
     out = []
     for key, value in _leaves(data):
         if kind == "spec" and key.startswith("variables."):

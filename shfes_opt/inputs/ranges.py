@@ -236,3 +236,15 @@ SCENARIO_RANGES = RangeTable("scenario", {
     "ramp.segment_rpm": (1.0, 1000.0, "speed step between the plant discretisations of a ramp"),
 })
 
+
+
+# ---- uncertainty files (tuning/uncertainty.toml; shfes_opt.inputs.uncertainty) -----------------------------------
+UNCERTAINTY_RANGES = RangeTable("uncertainty", {
+    # lo and hi are factors (of any sign's value) or offsets in the varied key's own unit, so no one physical range
+    # fits them all: these bounds only keep them finite numbers; the loader checks the kind (a factor >= 0 whose
+    # range contains 1, an offset's containing 0) and that both ends give the key a value inside its model range
+    "parameters.**.lo": (-1e12, 1e12, "a factor or an offset in the varied key's unit; both ends are checked "
+                                      "against the model range of that key by the loader"),
+    "parameters.**.hi": (-1e12, 1e12, "as lo: a factor or an offset, checked by the loader against the key's "
+                                      "model range"),
+})
