@@ -100,7 +100,7 @@ def _say_done(result: TuneResult, out: Path) -> None:
     if not res.success:
         print(f"shfes-tune: {res.status}: every constraint is met ({res.returned}), but optimality is not proven")
     print(f"shfes-tune: {res.status}, {res.iterations} iterations, {res.wall_s:.1f} s; worst sensitivity peak "
-          f"{res.x[-1]:.3f} over {len(result.problem.cases)} scenarios; at {design:g} rpm: min damping "
+          f"{res.x[-1]:.3f} over {len(result.problem.cases)} design cases; at {design:g} rpm: min damping "
           f"{result.after['min_damping_ratio']:.4f}, S " + ", ".join(f"{a} {sens[a]['abs']:.2f}"
                                                                     for a in ("theta_x", "x", "z"))
           + f"; re-verified over {band[0]:g}-{band[1]:g} rpm (fitted and exact eddy); wrote {out}")
