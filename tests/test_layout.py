@@ -10,8 +10,8 @@ from pathlib import Path
 import shfes_opt
 
 PACKAGE = Path(shfes_opt.__file__).parent
-#: Top-level packages a function may import itself: optional extras, not installed by default (none yet).
-OPTIONAL: frozenset[str] = frozenset()
+#: Top-level packages a function may import itself: optional extras, not installed by default (the dask extra).
+OPTIONAL: frozenset[str] = frozenset({"dask", "distributed"})
 
 
 def _modules() -> dict[str, Path]:

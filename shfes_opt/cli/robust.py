@@ -1,0 +1,136 @@
+"""``shfes-robust``: a Monte Carlo certificate of a controller or gain schedule over the plant's uncertainty.
+
+Draws N plants from an uncertainty file (default: the shipped tuning/uncertainty.toml; seed S, PCG64) and checks
+the controller or schedule FILE on each over its claimed range with its claimed floors (``shfes-check --claimed``:
+fitted and exact eddy response, every 10 rpm). A draw the model loader refuses (e.g. one that breaks Ip <= 2 It)
+is counted apart, never as a failure. Writes ``report.json`` (counts, the fractions stable and meeting each floor,
+the one-sided 95 % Clopper-Pearson upper bound on the failure probability, the worst values), ``draws.csv``, the
+uncertainty file, ``robust.png`` and every failing draw's model as ``failing/draw-<i>.toml``, which
+``shfes-check FILE --claimed --model failing/draw-<i>.toml`` reproduces. A draw costs a plant build and a check.
+
+``--jobs J`` runs the draws in J processes, ``--scheduler ADDRESS`` on a Dask distributed cluster (the optional
+``dask`` extra; the files must be readable at the same paths on its workers); the result files are the same for
+any number of workers. Exit status: 0 every checked draw passes, 1 some draw fails (the folder is written), 2 bad
+input (one line), 3 the model could not be evaluated.
+
+The command is a shell over :func:`shfes_opt.workflows.robust.monte_carlo`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import math
+import sys
+
+from shfes_opt.cli import (
+    Parser,
+    UsageError,
+    check_grid,
+    check_input_file,
+    check_speed,
+    run,
+    stage,
+)
+from shfes_opt.inputs.data import record_name
+from shfes_opt.inputs.model import load_model
+from shfes_opt.inputs.uncertainty import load_uncertainty
+from shfes_opt.output.files import locked_out_folder
+from shfes_opt.workflows.check import NoClaims, plan_check
+from shfes_opt.workflows.common import rated_rpm
+from shfes_opt.workflows.robust import (
+    DEFAULT_UNCERTAINTY,
+    MAX_DRAWS,
+    monte_carlo,
+    write_result,
+)
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = Parser(prog="shfes-robust", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("file", metavar="FILE", help="controller file (TOML) or gain schedule (schedule.json)")
+    p.add_argument("--draws", type=int, required=True, help=f"number of draws N (1..{MAX_DRAWS})")
+    p.add_argument("--seed", type=int, default=0, help="seed of the draws (default 0)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--jobs", type=int, default=1, help="processes on this machine (default 1)")
+    where.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address, e.g. tcp://host:8786")
+    p.add_argument("--uncertainty", default=str(DEFAULT_UNCERTAINTY),
+                   help=f"uncertainty file (default: the shipped {record_name(DEFAULT_UNCERTAINTY)})")
+    p.add_argument("--from", dest="from_rpm", type=float, help="lowest speed [rpm] (default: the claims')")
+    p.add_argument("--to", dest="to_rpm", type=float, help="highest speed [rpm] (default: the claims')")
+    p.add_argument("--step", type=float, default=10.0, help="sweep step [rpm], at most 10 (default 10)")
+    p.add_argument("--out", metavar="DIR", required=True, help="result folder")
+    p.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``shfes-robust``: 0 every draw passes, 1 some draw fails, 2 bad input, 3 evaluation failure."""
+    args = _parser().parse_args(argv)
+    return run("shfes-robust", lambda: _main(args))
+
+
+def _main(args) -> int:
+    if not 1 <= args.draws <= MAX_DRAWS:
+        raise UsageError(f"--draws = {args.draws}: must be in 1..{MAX_DRAWS}")
+    if args.seed < 0:
+        raise UsageError(f"--seed = {args.seed}: must be >= 0")
+    if not 1 <= args.jobs <= 64:
+        raise UsageError(f"--jobs = {args.jobs}: must be in 1..64")
+    if not (math.isfinite(args.step) and 0 < args.step <= 10.0):
+        raise UsageError(f"--step = {args.step!r}: must be in (0, 10] rpm (the check sweeps densely)")
+    for flag, v in (("--from", args.from_rpm), ("--to", args.to_rpm)):
+        if v is not None and not math.isfinite(v):
+            raise UsageError(f"{flag} = {v!r}: must be a finite number")
+    if args.scheduler is not None and importlib.util.find_spec("distributed") is None:
+        raise UsageError("--scheduler needs Dask: pip install 'shfes-opt[dask]'")
+    check_input_file(args.file)
+    check_input_file(args.uncertainty)
+    unc = load_uncertainty(args.uncertainty)
+    model = load_model(unc.model_path())
+    try:
+        plan = plan_check(args.file, args.from_rpm, args.to_rpm, args.step, model=model, claimed=True)
+    except NoClaims:
+        plan = plan_check(args.file, args.from_rpm, args.to_rpm, args.step, model=model)
+    if not 0 <= plan.from_rpm <= plan.to_rpm:
+        raise UsageError(f"{args.file}: range {plan.from_rpm:g}..{plan.to_rpm:g} rpm: need 0 <= from <= to")
+    check_speed("--to" if args.to_rpm is not None else f"{args.file}: claims.to_rpm", plan.to_rpm, rated_rpm(model))
+    check_grid(f"{args.file}: range", plan.from_rpm, plan.to_rpm, args.step)
+    with locked_out_folder(args.out) as out, stage(f"checking {args.draws} draws of {args.uncertainty}"):
+        r = monte_carlo(args.file, args.uncertainty, args.draws, args.seed, from_rpm=args.from_rpm,
+                        to_rpm=args.to_rpm, step_rpm=args.step, jobs=args.jobs, scheduler=args.scheduler,
+                        progress=not args.quiet)
+        write_result(out, r.files())
+    s = r.summary()
+    frac, worst = s["fraction"], s["worst"]
+    floors = ", ".join(f"{f} {frac[f]:.1%}" for f in r.floors.checks)
+    bound = s["failure_probability_upper_95"]
+    print(f"shfes-robust: {s['checked']} of {s['draws']} draws checked ({s['refused']} refused) from "
+          f"{s['uncertainty']}, seed {r.seed}, {r.from_rpm:g}..{r.to_rpm:g} rpm every {r.step_rpm:g} "
+          f"({'claimed floors' if r.claimed else 'default floors'}: {r.floors.describe()}); "
+          f"{s['checked'] - s['failed']} pass; stable {frac['stable_fitted']:.1%} (fitted), "
+          f"{frac['stable_exact']:.1%} (exact eddy); {floors}; failure probability <= "
+          f"{bound:.3g} (one-sided 95 %, Clopper-Pearson); least damping {_num(worst['min_damping_ratio'])}, "
+          f"worst sensitivity peak {_num(worst['sensitivity_peak'])}; {r.wall_s:.1f} s on {r.workers}; wrote {out}"
+          if s["checked"] else f"shfes-robust: all {s['draws']} draws refused by the model loader; wrote {out}")
+    band = "".join(f" {flag} {v:g}" for flag, v in (("--from", args.from_rpm), ("--to", args.to_rpm),
+                                                      ("--step", None if args.step == 10.0 else args.step))
+                   if v is not None)
+    for d in r.failing:
+        short = ", ".join(f for f in r.floors.checks if not d.met[f])
+        print(f"draw {d.index} fails {short} (least damping {_value(d.worst['min_damping_ratio'])}, sensitivity "
+              f"peak {_value(d.worst['sensitivity_peak'])}): shfes-check {args.file} --claimed{band} --model "
+              f"{out / f'failing/draw-{d.index}.toml'}")
+    return 0 if r.passed else 1
+
+
+def _value(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:.4g}"
+
+
+def _num(w: dict) -> str:
+    return "n/a" if w["value"] is None else f"{w['value']:.4g} (draw {w['draw']})"
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,120 @@
+"""The Monte Carlo certificate (issue 17, item 4): the Clopper-Pearson bound against scipy's exact binomial
+interval, the same draws for 1 and 2 processes and on a Dask LocalCluster, a failing draw's model file that
+reproduces the failure through ``check``, a refused draw counted apart, and the command's bad input."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.stats import binomtest
+
+import shfes_opt as s
+from shfes_opt.cli.robust import main
+from shfes_opt.inputs.params import read_input_file, tomllib
+from shfes_opt.inputs.uncertainty import load_uncertainty
+from shfes_opt.workflows.robust import clopper_pearson_upper, monte_carlo
+
+TARGET = s.DATA / "results" / "tune-5000" / "controller.toml"
+UNCERTAINTY = s.DATA / "tuning" / "uncertainty.toml"
+#: A short band of the claimed 4750-5250 rpm (two speeds) keeps a draw at a plant build and two speeds' check.
+BAND = {"from_rpm": 4990.0, "to_rpm": 5000.0, "step_rpm": 10.0}
+
+
+@pytest.mark.parametrize("k, n", [(0, 1), (0, 10), (0, 1000), (1, 3), (3, 50), (17, 200), (9, 10), (10, 10)])
+def test_clopper_pearson_is_the_upper_end_of_the_exact_90_percent_interval(k, n):
+    # the two-sided 90 % exact interval's upper end is the one-sided 95 % upper bound
+    ref = binomtest(k, n).proportion_ci(confidence_level=0.90, method="exact").high
+    np.testing.assert_allclose(clopper_pearson_upper(k, n), ref, rtol=1e-10, atol=1e-14)
+
+
+def test_no_failure_in_1000_draws_bounds_the_failure_probability_by_0_3_percent():
+    b = clopper_pearson_upper(0, 1000)
+    assert b <= 0.003
+    np.testing.assert_allclose(b, 1 - 0.05 ** (1 / 1000), rtol=1e-12, atol=0)
+    with pytest.raises(ValueError):
+        clopper_pearson_upper(0, 0)
+
+
+@pytest.fixture(scope="module")
+def three_draws():
+    return monte_carlo(TARGET, UNCERTAINTY, draws=3, seed=0, **BAND)
+
+
+def test_the_draws_do_not_depend_on_the_workers(three_draws):
+    distributed = pytest.importorskip("distributed")
+    two = monte_carlo(TARGET, UNCERTAINTY, draws=3, seed=0, jobs=2, **BAND)
+    with distributed.LocalCluster(n_workers=1, processes=True, threads_per_worker=1, dashboard_address=None) as lc, \
+            distributed.Client(lc) as client:
+        dask = monte_carlo(TARGET, UNCERTAINTY, draws=3, seed=0, scheduler=client, **BAND)
+    assert [d.index for d in three_draws.draws] == [0, 1, 2]
+    np.testing.assert_array_equal(np.array([d.x for d in three_draws.draws]),
+                                  load_uncertainty(UNCERTAINTY).sample(3, 0))
+    assert two.draws == three_draws.draws
+    assert dask.draws == three_draws.draws
+    assert two.files() == three_draws.files() == dask.files()
+    assert (three_draws.workers, two.workers) == ("1 process", "2 processes")
+
+
+def test_a_failing_draw_is_written_as_a_model_file_that_reproduces_it(three_draws, tmp_path):
+    r = three_draws
+    # draw 2 of seed 0 has its least damping 0.0045 at 4990-5000 rpm, below the claimed floor 0.005
+    assert r.failing, "the shipped box's draws 0-2 of seed 0 all pass: pick a draw that fails the claimed floors"
+    assert not r.passed and r.summary()["failed"] == len(r.failing)
+    out = r.save(tmp_path / "mc")
+    for d in r.failing:
+        path = out / "failing" / f"draw-{d.index}.toml"
+        assert d.model_sha256 == s.load_model(path).sha256          # the drawn model itself, byte for byte
+        again = s.check(TARGET, BAND["from_rpm"], BAND["to_rpm"], BAND["step_rpm"], model=path, claimed=True)
+        assert not again.passed
+        assert tuple(dict.fromkeys(x.quantity for x in again.result.shortfalls)) == d.shortfalls
+        assert again.worst["min_damping_ratio"] == d.worst["min_damping_ratio"]
+    ok = [d for d in r.draws if d.passed]
+    assert all(not (out / "failing" / f"draw-{d.index}.toml").exists() for d in ok)
+    report = tomllib.loads((out / "uncertainty.toml").read_text())    # the box as read, beside the draws
+    assert report["base"]["model"] == "models/shfes-100kwh.toml"
+    rows = (out / "draws.csv").read_text().splitlines()
+    assert len(rows) == 4 and rows[0].startswith("index,refused,passed,")
+
+
+def test_a_refused_draw_is_counted_apart(tmp_path):
+    # It down to x0.9: below x0.989 (Ip/It = 1.978) a draw breaks the inertia triangle Ip <= 2 It and the loader
+    # refuses it; seed 0 draws It x0.958, x0.936 (refused) and x1.049 (checked)
+    text = read_input_file(UNCERTAINTY).decode()
+    text, n = re.subn(r'(\[parameters\."rotor\.transverse_inertia_kg_m2"\]\s*\nkind = "factor"\s*\nlo = \{ value = )'
+                      r"[0-9.]+", r"\g<1>0.9", text)
+    assert n == 1
+    bad = tmp_path / "uncertainty.toml"
+    bad.write_text(text)
+    r = monte_carlo(TARGET, bad, draws=3, seed=0, **BAND)
+    it = load_uncertainty(bad).sample(3, 0)[:, -1]
+    assert [d.index for d in r.refused] == [i for i in range(3) if it[i] < 0.989] == [0, 1]
+    assert [d.index for d in r.checked] == [2] and all(not d.failed for d in r.refused)
+    assert all("inertia" in d.refused.lower() or "ip" in d.refused.lower() for d in r.refused)
+    summary = r.summary()
+    assert (summary["draws"], summary["refused"], summary["checked"]) == (3, 2, 1)
+    assert summary["refused_draws"][0]["draw"] == 0
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--draws", "3", "--uncertainty", "no-such-uncertainty.toml"], "no-such-uncertainty.toml"),
+    (["--draws", "0"], "--draws"),
+    (["--draws", "2", "--jobs", "0"], "--jobs"),
+])
+def test_bad_input_is_one_line_and_exit_2(argv, says, tmp_path, capsys):
+    assert main([str(TARGET), *argv, "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and says in err and err.startswith("shfes-robust: ")
+    assert not (tmp_path / "out").exists()
+
+
+def test_the_command_writes_the_folder_and_exits_1_on_a_failing_draw(tmp_path, capsys):
+    out = tmp_path / "mc"
+    assert main([str(TARGET), "--draws", "3", "--from", "4990", "--to", "5000", "--out", str(out), "--quiet"]) == 1
+    said = capsys.readouterr().out
+    assert "draw 2 fails damping (least damping 0.004476" in said and "failing/draw-2.toml" in said
+    assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()) == [
+        "draws.csv", "failing/draw-2.toml", "report.json", "robust.png", "uncertainty.toml"]
+    assert Path(out / "uncertainty.toml").read_bytes() == read_input_file(UNCERTAINTY)
