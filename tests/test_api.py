@@ -145,3 +145,13 @@ def test_installed_wheel_runs_from_an_empty_folder(tmp_path):
                          cwd=empty, env=env, capture_output=True, text=True)
     assert run.returncode == 1 and "constraints not met" in run.stdout, run.stderr   # the shipped spec is found
     assert list(empty.iterdir()) == []                     # a failed run writes nothing into the working folder
+
+
+def test_a_schedule_object_is_checked_on_its_own_claims(plant):
+    """A loaded GainSchedule checked with claimed=True takes the schedule's claims (its floors, zone A), not its
+    structure file's (which claims nothing), and its interpolated gains: the result equals the file's check."""
+    sched_file = ROOT / "results" / "schedule-2500-5000" / "schedule.json"
+    by_object = s.check(s.load_schedule(sched_file), 4990, 5000, claimed=True)
+    by_file = s.check(sched_file, 4990, 5000, claimed=True)
+    assert by_object.plan.floors == by_file.plan.floors and by_object.plan.floors.zone == "A"
+    assert by_object.passed and by_object.worst == by_file.worst

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import io
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -172,9 +173,8 @@ def analyze(controller: Controller | PathLike | None = None, speed_rpm: float = 
     sched = as_schedule(schedule) if schedule is not None else None
     ctrl = sched.structure if sched is not None else as_controller(controller) if controller is not None else None
     owner = sched or ctrl
-    model = _plant(as_model(claimed_model_file(model, owner.claims if owner else {},
-                                               str(schedule or (ctrl.path if ctrl else "")))),
-                   options, eddy_order)
+    owner_name = str(schedule) if isinstance(schedule, (str, Path)) else ctrl.path if ctrl else ""
+    model = _plant(as_model(claimed_model_file(model, owner.claims if owner else {}, owner_name)), options, eddy_order)
     require_speed("speed_rpm", speed_rpm, model)
     plant = plant if plant is not None else build_plant(model)
     if ctrl is None:

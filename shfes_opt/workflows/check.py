@@ -90,7 +90,7 @@ def _target(target) -> tuple[Controller, Callable | None]:
     """A controller (its own gains) or a gain schedule (its structure, with the schedule's claims and path, and
     the interpolated gains at each speed)."""
     if isinstance(target, GainSchedule):
-        return target.structure, target.theta
+        return dataclasses.replace(target.structure, claims=target.claims), target.theta
     if isinstance(target, Controller):
         return target, None
     if str(target).endswith(".json"):
