@@ -15,6 +15,7 @@ The public API (each workflow returns a frozen result object with ``summary()``,
     s.sweep(r.controller, range(0, 5001, 50))
     s.schedule(2500, 5000)                # ScheduleResult
     s.simulate("fullspeed", controller=r.controller)   # SimulationResult
+    s.monte_carlo(r.controller, draws=50)  # MonteCarloResult over tuning/uncertainty.toml's box
 
 Layers, bottom up: :mod:`.units`, :mod:`.inputs` (parameter files, the model, the shipped data),
 :mod:`.output` (result files), :mod:`.numerics` (plant-agnostic linear tools), :mod:`.components` and
@@ -33,6 +34,7 @@ from shfes_opt.tuning.schedule import GainSchedule, load_schedule
 from shfes_opt.tuning.spec import TuningSpec, load_spec
 from shfes_opt.workflows.analyze import ClosedLoopResult, SweepResult, analyze, sweep
 from shfes_opt.workflows.check import CheckReport, check
+from shfes_opt.workflows.robust import MonteCarloResult, monte_carlo
 from shfes_opt.workflows.schedule import ScheduleResult, schedule
 from shfes_opt.workflows.simulate import SimulationResult, simulate
 from shfes_opt.workflows.tune import NotMet, TuneResult, tune
@@ -41,7 +43,8 @@ __version__ = "0.1.0"
 
 __all__ = [
     "CheckReport", "ClosedLoopResult", "Controller", "DATA", "DEFAULT_MODEL", "DEFAULT_SPEC", "GainSchedule",
-    "InputError", "ModelParams", "NotMet", "OpenLoopReport", "SCHEDULE_SPEC", "ScheduleResult", "SimulationResult",
-    "SweepResult", "TuneResult", "TuningSpec", "analyze", "check", "load_controller", "load_model", "load_scenario",
-    "load_schedule", "load_spec", "schedule", "simulate", "sweep", "tune",
+    "InputError", "ModelParams", "MonteCarloResult", "NotMet", "OpenLoopReport", "SCHEDULE_SPEC", "ScheduleResult",
+    "SimulationResult", "SweepResult", "TuneResult", "TuningSpec", "analyze", "check", "load_controller",
+    "load_model", "load_scenario", "load_schedule", "load_spec", "monte_carlo", "schedule", "simulate", "sweep",
+    "tune",
 ]

@@ -35,15 +35,10 @@ from shfes_opt.cli import (
 from shfes_opt.inputs.data import record_name
 from shfes_opt.inputs.model import load_model
 from shfes_opt.inputs.uncertainty import load_uncertainty
-from shfes_opt.output.files import locked_out_folder
+from shfes_opt.output.files import locked_out_folder, write_folder
 from shfes_opt.workflows.check import NoClaims, plan_check
 from shfes_opt.workflows.common import rated_rpm
-from shfes_opt.workflows.robust import (
-    DEFAULT_UNCERTAINTY,
-    MAX_DRAWS,
-    monte_carlo,
-    write_result,
-)
+from shfes_opt.workflows.robust import DEFAULT_UNCERTAINTY, MAX_DRAWS, monte_carlo
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -100,7 +95,7 @@ def _main(args) -> int:
         r = monte_carlo(args.file, args.uncertainty, args.draws, args.seed, from_rpm=args.from_rpm,
                         to_rpm=args.to_rpm, step_rpm=args.step, jobs=args.jobs, scheduler=args.scheduler,
                         progress=not args.quiet)
-        write_result(out, r.files())
+        write_folder(out, r.files())
     s = r.summary()
     frac, worst = s["fraction"], s["worst"]
     floors = ", ".join(f"{f} {frac[f]:.1%}" for f in r.floors.checks)

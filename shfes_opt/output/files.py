@@ -250,13 +250,14 @@ def _fsync_tree(folder: Path) -> None:
 
 
 def write_folder(target: str | Path, files: dict[str, bytes]) -> None:
-    """Write ``files`` (name -> bytes) as the folder ``target``, whole or not at all (:class:`building_folder`);
+    """Write ``files`` (name -> bytes; a name may hold a subfolder, ``failing/draw-3.toml``) as the folder ``target``, whole or not at all (:class:`building_folder`);
     a JSON, CSV or TOML file holding NaN or infinity is refused (:class:`NonFiniteOutput`) before anything is
     written."""
     for name, blob in files.items():
         require_finite_file(name, blob)
     with building_folder(target) as tmp:
         for name, blob in files.items():
+            (tmp / name).parent.mkdir(parents=True, exist_ok=True)     # a name may hold a subfolder
             (tmp / name).write_bytes(blob)
 
 

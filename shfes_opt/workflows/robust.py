@@ -39,12 +39,9 @@ from shfes_opt.inputs.uncertainty import DrawError, Uncertainty, load_uncertaint
 from shfes_opt.numerics.iso14839 import zone_limit
 from shfes_opt.numerics.parallel import single_blas_thread
 from shfes_opt.output.files import (
-    building_folder,
     csv_bytes,
     json_bytes,
-    locked_out_folder,
     png_bytes,
-    require_finite_file,
 )
 from shfes_opt.tuning.schedule import GainSchedule
 from shfes_opt.workflows.check import FIGURE_DPI, NoClaims, plan_check, run_check
@@ -256,12 +253,6 @@ class MonteCarloResult(Result):
                 "uncertainty.toml": self.uncertainty_bytes,
                 **{n: png_bytes(f, FIGURE_DPI) for n, f in self.plot().items()}, **self.failing_models()}
 
-    def save(self, folder: str | Path) -> Path:
-        """Write :meth:`files` as a folder (under its lock, whole or not at all; see :func:`write_result`)."""
-        with locked_out_folder(folder) as out:
-            write_result(out, self.files())
-        return Path(out)
-
     def plot(self) -> dict[str, Figure]:
         """``robust.png``: histograms over the checked draws of the least damping and the worst sensitivity peak,
         each with its floor."""
@@ -282,17 +273,6 @@ class MonteCarloResult(Result):
         fig.suptitle(f"{self.target}: {len(self.checked) - len(self.failing)} of {len(self.checked)} draws pass "
                      f"({len(self.refused)} refused), seed {self.seed}", fontsize=10)
         return {"robust.png": fig}
-
-
-def write_result(target: str | Path, files: dict[str, bytes]) -> None:
-    """:func:`shfes_opt.output.files.write_folder` for names with a subfolder (``failing/draw-<i>.toml``): every
-    file checked finite first, the folder built beside ``target`` and swapped in whole."""
-    for name, blob in files.items():
-        require_finite_file(name, blob)
-    with building_folder(target) as tmp:
-        for name, blob in files.items():
-            (tmp / name).parent.mkdir(parents=True, exist_ok=True)
-            (tmp / name).write_bytes(blob)
 
 
 def monte_carlo(target: Controller | GainSchedule | PathLike, uncertainty: PathLike = DEFAULT_UNCERTAINTY,
@@ -403,4 +383,4 @@ def _on_dask(scheduler: Any, args: list[tuple], bar) -> tuple[list[Draw], str]:
 
 
 __all__ = ["DEFAULT_UNCERTAINTY", "Draw", "MonteCarloResult", "check_draw", "clopper_pearson_upper", "label",
-           "monte_carlo", "write_result"]
+           "monte_carlo"]
