@@ -19,7 +19,7 @@ rotor's coordinates ``q_f = [theta_x, theta_y, x, y, z]`` about the levitated eq
 
 Gravity: the plant is written about the levitated equilibrium, where the permanent-magnet bias force carries the
 weight; below it the negative stiffness Kp (Table 2) gives the net downward force ``|Kp| (-z)`` that the catcher
-carries when the rotor rests on it (the linear bearing model extended to the catcher; see the README).
+carries when the rotor rests on it (the linear bearing model extended to the catcher; see docs/simulation.md).
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ mode 192 Hz, Table 4; 0.13 mm sag under the flywheel's weight, Sec. 5.1), but no
 and the sections below are assumptions, data of the model file (``[housing]`` and its member-group
 sub-tables); two stiffness factors and a non-structural mass are fitted to those three numbers by
 :func:`shfes_opt.components.housing_modes.calibrate` (the fitted values, and how far from 1 they are for each
-model file's sections, are in the model files and the README's "Housing sections and their calibration").
+model file's sections, are in the model files and docs/model.md's "Housing sections and their calibration").
 The modes, their classification, the reduction and the calibration are in
 :mod:`shfes_opt.components.housing_modes`.
 

@@ -285,11 +285,12 @@ CLAIMABLE_FLOORS = ("stability", "damping", "zone", "headroom")
 
 
 def claimed_model(name: Any, error: Callable[[str], Exception]) -> str:
-    """A claim's ``model``: the name of the plant description the claims hold on (relative to the project root;
-    whether the file exists is asked where it is used, :func:`shfes_opt.cli.model_file`, so ``--model`` can stand
-    in for a model renamed or moved)."""
+    """A claim's ``model``: the name of the plant description the claims hold on (relative to the data root,
+    :mod:`shfes_opt.inputs.data`; whether the file exists is asked where it is used,
+    :func:`shfes_opt.workflows.common.claimed_model_file`, so ``--model`` can stand in for a model renamed or
+    moved)."""
     if not isinstance(name, str) or not name:
-        raise error("expected the name of a model file (relative to the project root)")
+        raise error("expected the name of a model file (relative to the data root, e.g. models/shfes-100kwh.toml)")
     return name
 
 

@@ -24,7 +24,7 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-#: The kinds of source a number may have. "assumed" values are the model's assumptions, listed in the README;
+#: The kinds of source a number may have. "assumed" values are the model's assumptions, listed in docs/assumptions.md;
 #: "designed" (set by hand, with the reasoning) and "tuned" (by the optimiser) are for controller files.
 SOURCE_KINDS = ("paper", "derived", "fitted", "assumed", "designed", "tuned")
 

@@ -2,7 +2,7 @@
 
 The analysis runs many small dense factorisations (blocks of 40-100 states). On these, threaded BLAS spends
 more time synchronising than computing, and on a shared 2-core machine it was 10-30x slower than one thread
-(measured; see the README's speed section). The command-line tools therefore pin BLAS to one thread
+(measured; see docs/speed.md). The command-line tools therefore pin BLAS to one thread
 themselves, through threadpoolctl, so a user gets the fast path without setting environment variables.
 """
 

@@ -53,7 +53,7 @@ class Scenario:
     provenance: tuple = ()
 
     def resolve(self, path: str) -> Path:
-        """A file named in the scenario: relative to the project root."""
+        """A file named in the scenario: relative to the data root (:func:`shfes_opt.inputs.data.named_file`)."""
         return named_file(path)
 
 
@@ -62,7 +62,8 @@ def _path_string(sec: Section, key: str, allow_empty: bool = False) -> str:
     if not value and allow_empty:
         return ""
     if not named_file(value).is_file():
-        raise sec.error(key, value, "no such file (paths are relative to the project root)")
+        raise sec.error(key, value, "no such file (names are relative to the data root, shfes_opt/data: models/, "
+                        "tuning/, results/)")
     return value
 
 
