@@ -155,3 +155,15 @@ def test_a_schedule_object_is_checked_on_its_own_claims(plant):
     by_file = s.check(sched_file, 4990, 5000, claimed=True)
     assert by_object.plan.floors == by_file.plan.floors and by_object.plan.floors.zone == "A"
     assert by_object.passed and by_object.worst == by_file.worst
+
+
+def test_a_simulation_of_a_schedule_from_memory_saves_it(tmp_path):
+    """A schedule passed as an object (no file) is written into the simulation's folder, loadable with its
+    structure beside it, with the gains of the one simulated: the folder reproduces the run."""
+    sched = s.load_schedule(ROOT / "results" / "schedule-2500-5000" / "schedule.json")
+    sim = s.simulate("ramp", schedule=sched, duration_s=0.01)
+    folder = sim.save(tmp_path / "ramp", decimate=10)
+    again = s.load_schedule(folder / "schedule.json")
+    np.testing.assert_array_equal(again.thetas, sched.thetas)
+    np.testing.assert_array_equal(again.design_rpm, sched.design_rpm)
+    assert json.loads((folder / "summary.json").read_text())["files"]["schedule"] is None

@@ -24,6 +24,7 @@ from shfes_opt.output.files import json_bytes, png_bytes, require_finite, save_f
 from shfes_opt.output.result import Result
 from shfes_opt.sim.run import TimeSeries
 from shfes_opt.sim.scenario import Scenario
+from shfes_opt.tuning.schedule import GainSchedule
 
 #: Resolution of the simulation figures [dots per inch].
 FIGURE_DPI = 80
@@ -39,6 +40,8 @@ class SimulationResult(Result):
     schedule_path: str
     series: TimeSeries = field(repr=False)
     report: dict = field(repr=False)
+    #: the gain schedule run, when one was (its file is ``schedule_path``; "" for one built in memory)
+    schedule: GainSchedule | None = field(default=None, repr=False)
 
     @property
     def stable(self) -> bool:
@@ -82,6 +85,8 @@ class SimulationResult(Result):
                                   else self.controller.save_toml().encode())
         if self.schedule_path:
             out["schedule.json"] = Path(self.schedule_path).read_bytes()
+        elif self.schedule is not None:             # a schedule from memory: its file as it would be written
+            out["schedule.json"] = json_bytes(dict(self.schedule.to_dict(), structure_file="controller.toml"))
         if csv:
             cols = ["t", "omega"] + [f"{k}[{a}]" for k in ts.data for a in AXIS_NAMES]
             mat = np.column_stack([ts.t[sl], ts.omega[sl]] + [ts.data[k][sl] for k in ts.data])

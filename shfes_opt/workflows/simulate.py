@@ -116,7 +116,7 @@ def simulate(scenario: Scenario | PathLike, *, controller: Controller | PathLike
     if scen.kind == "fullspeed" and lin0["oscillatory_max_real_part_per_s"] > 0:
         report.update(_growth(ts, scen, lin0))
     report["method"] = {"name": method, "substeps": substeps, "rtol": rtol if method == "cvodes" else None}
-    return SimulationResult(scen, mdl, ctrl, schedule_path, ts, report)
+    return SimulationResult(scen, mdl, ctrl, schedule_path, ts, report, sched)
 
 
 def _growth(ts, scen: Scenario, lin0: dict) -> dict:
