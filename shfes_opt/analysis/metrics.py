@@ -275,14 +275,12 @@ def campbell(cl: ClosedLoop, speeds_rpm: np.ndarray, theta: np.ndarray | None = 
           metadata: dict | None = None, lins: dict | None = None) -> CampbellSweep:
     """Dense closed-loop eigenvalue sweep with whirl labels (Campbell diagram and damping map).
 
-    ``lins`` maps speed [rpm] to a linearisation already made (the sweep folder reuses the per-speed table's).
+    ``lins`` maps a speed of ``speeds_rpm`` [rpm], as given, to a linearisation already made there (the sweep
+    folder reuses its per-speed table's); the other speeds are linearised here.
     """
     lins = lins or {}
-    by_omega = {to_rad_per_s(float(rpm)): lin.A for rpm, lin in lins.items()}
-
-    def system_matrix(w: float) -> np.ndarray:
-        return by_omega[w] if w in by_omega else cl.system_matrix(w, theta)
-    return campbell_sweep(speeds_rpm, system_matrix, whirl_pairs(cl), metadata=metadata or {})
+    matrices = [lins[rpm].A if rpm in lins else cl.system_matrix(to_rad_per_s(rpm), theta) for rpm in speeds_rpm]
+    return campbell_sweep(speeds_rpm, matrices, whirl_pairs(cl), metadata=metadata or {})
 
 
 def _num(x: float) -> float | None:

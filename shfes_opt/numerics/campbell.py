@@ -429,7 +429,7 @@ def _label_speed_axes(ax, ylabel: str, title: str, legend_loc: str) -> None:
 
 def campbell_sweep(
     speeds_rpm: ArrayLike,
-    system_matrix: Callable[[float], ArrayLike],
+    system_matrix: Callable[[float], ArrayLike] | Sequence[ArrayLike],
     pairs: Sequence[tuple[int, int]],
     *,
     margin: float = 0.1,
@@ -441,9 +441,9 @@ def campbell_sweep(
     ----------
     speeds_rpm : array_like, shape (ns,)
         Speeds [rpm].
-    system_matrix : callable
+    system_matrix : callable or sequence of arrays
         ``system_matrix(omega)`` -> closed-loop A (n, n) at spin speed ``omega`` [rad/s] (SI:
-        the rpm-to-rad/s conversion is done here).
+        the rpm-to-rad/s conversion is done here); or the matrices themselves, one per speed, in order.
     pairs : sequence of (int, int)
         State indices of orthogonal coordinate pairs for :func:`classify_whirl`.
     margin : float
@@ -457,9 +457,15 @@ def campbell_sweep(
         Eigenvalues at each speed sorted by imaginary part, then real part.
     """
     speeds = np.asarray(speeds_rpm, dtype=float).ravel()
+    if callable(system_matrix):
+        matrices = (system_matrix(to_rad_per_s(rpm)) for rpm in speeds)
+    else:
+        matrices = list(system_matrix)
+        if len(matrices) != speeds.size:
+            raise ValueError(f"{len(matrices)} system matrices for {speeds.size} speeds")
     lams, labels = [], []
-    for rpm in speeds:
-        A = np.asarray(system_matrix(to_rad_per_s(rpm)), dtype=float)
+    for A in matrices:
+        A = np.asarray(A, dtype=float)
         lam, V = np.linalg.eig(A)
         order = np.lexsort((lam.real, lam.imag))
         lams.append(lam[order])
