@@ -167,3 +167,26 @@ def test_a_simulation_of_a_schedule_from_memory_saves_it(tmp_path):
     np.testing.assert_array_equal(again.thetas, sched.thetas)
     np.testing.assert_array_equal(again.design_rpm, sched.design_rpm)
     assert json.loads((folder / "summary.json").read_text())["files"]["schedule"] is None
+
+
+def test_workflows_pin_blas_to_one_thread(monkeypatch):
+    """A workflow called from a process whose BLAS runs two threads computes on one, as the commands do (the
+    same rounding as the command: a call and its command give the same numbers)."""
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    import shfes_opt.workflows.check as wc
+
+    def blas_threads() -> int:
+        return max(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas")
+    seen, real = [], wc.check_loop
+
+    def spy(*args, **kwargs):
+        seen.append(blas_threads())
+        return real(*args, **kwargs)
+    monkeypatch.setattr(wc, "check_loop", spy)
+    with threadpool_limits(limits=2, user_api="blas"):
+        outside = blas_threads()
+        s.check(TUNE_5000, 5000, 5000, exact_eddy=False)
+    if outside < 2:
+        pytest.skip("this BLAS runs one thread at most: nothing to pin")
+    assert seen == [1]

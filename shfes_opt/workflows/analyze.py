@@ -26,6 +26,7 @@ from shfes_opt.inputs.data import record_name
 from shfes_opt.inputs.model import ModelParams
 from shfes_opt.numerics.campbell import CampbellSweep
 from shfes_opt.numerics.iso14839 import ZONE_LIMITS, zone
+from shfes_opt.numerics.parallel import single_blas_thread
 from shfes_opt.output.files import csv_bytes, json_bytes, png_bytes, require_finite
 from shfes_opt.output.result import Result
 from shfes_opt.system.closedloop import ClosedLoop, build_closed_loop
@@ -141,6 +142,7 @@ def _plant(model: ModelParams, options: dict | None, eddy_order: int | None) -> 
     return model
 
 
+@single_blas_thread()
 def analyze(controller: Controller | PathLike | None = None, speed_rpm: float = 0.0, *,
             schedule: GainSchedule | PathLike | None = None, model: ModelParams | PathLike | None = None,
             options: dict | None = None, eddy_order: int | None = None,
@@ -261,6 +263,7 @@ class SweepResult(Result):
         return {"campbell.png": fig_c, "damping.png": fig_d}
 
 
+@single_blas_thread()
 def sweep(controller: Controller | PathLike, speeds_rpm, *, model: ModelParams | PathLike | None = None,
           options: dict | None = None, eddy_order: int | None = None, plant: Plant | None = None) -> SweepResult:
     """Sweep the closed loop over ``speeds_rpm`` [rpm]: eigenvalues with whirl labels at every speed, and per

@@ -17,6 +17,7 @@ from shfes_opt.control.controller import Controller
 from shfes_opt.inputs.data import record_name
 from shfes_opt.inputs.model import ModelParams
 from shfes_opt.numerics.iso14839 import zone_limit
+from shfes_opt.numerics.parallel import single_blas_thread
 from shfes_opt.output.files import json_bytes, png_bytes
 from shfes_opt.system.closedloop import build_closed_loop
 from shfes_opt.system.plant import Plant, build_plant
@@ -174,6 +175,7 @@ class CheckReport(Result):
         return {"check.png": fig}
 
 
+@single_blas_thread()
 def run_check(plan: CheckPlan, model: ModelParams, plant: Plant | None = None) -> CheckReport:
     """Run a planned check on ``model`` (``plant``: that model built already, to share one build)."""
     require_speed("to_rpm", plan.to_rpm, model)
@@ -185,6 +187,7 @@ def run_check(plan: CheckPlan, model: ModelParams, plant: Plant | None = None) -
     return CheckReport(plan, model, res, time.perf_counter() - t0)
 
 
+@single_blas_thread()
 def check(target: Controller | GainSchedule | PathLike, from_rpm: float | None = None, to_rpm: float | None = None,
           step_rpm: float = 10.0, *, model: ModelParams | PathLike | None = None, min_damping: float | None = None,
           zone: str | None = None, headroom: float | None = None, claimed: bool = False,

@@ -275,6 +275,7 @@ class MonteCarloResult(Result):
         return {"robust.png": fig}
 
 
+@single_blas_thread()
 def monte_carlo(target: Controller | GainSchedule | PathLike, uncertainty: PathLike = DEFAULT_UNCERTAINTY,
                 draws: int = 100, seed: int = 0, *, from_rpm: float | None = None, to_rpm: float | None = None,
                 step_rpm: float = 10.0, claimed: bool = True, jobs: int = 1, scheduler: Any = None,

@@ -146,6 +146,7 @@ def _read(path: str) -> bytes:
         return fh.read()
 
 
+@single_blas_thread()
 def schedule(from_rpm: float = 2500.0, to_rpm: float = 5000.0, step_rpm: float = 250.0, *,
              spec: TuningSpec | PathLike = SCHEDULE_SPEC, model: ModelParams | PathLike | None = None,
              jobs: int = 1, max_iter: int | None = None, progress: TextIO | None = None) -> ScheduleResult:

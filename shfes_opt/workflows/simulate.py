@@ -12,6 +12,7 @@ import numpy as np
 from shfes_opt.control.controller import Controller
 from shfes_opt.inputs.data import DATA
 from shfes_opt.inputs.model import ModelParams
+from shfes_opt.numerics.parallel import single_blas_thread
 from shfes_opt.sim.loop import LoopSettings
 from shfes_opt.sim.prepare import prepare
 from shfes_opt.sim.reference import reference_run
@@ -44,6 +45,7 @@ def scenario_file(name: PathLike) -> Path:
     return p
 
 
+@single_blas_thread()
 def simulate(scenario: Scenario | PathLike, *, controller: Controller | PathLike | None = None,
              schedule: GainSchedule | PathLike | None = None, model: ModelParams | PathLike | None = None,
              duration_s: float | None = None, method: str = "modal", substeps: int = 1, rtol: float = 1e-8,

@@ -18,6 +18,7 @@ from shfes_opt.control.controller import Controller
 from shfes_opt.inputs.data import DEFAULT_SPEC
 from shfes_opt.inputs.model import ModelParams
 from shfes_opt.numerics.iso14839 import zone
+from shfes_opt.numerics.parallel import single_blas_thread
 from shfes_opt.output.files import json_bytes, png_bytes
 from shfes_opt.system.closedloop import ClosedLoop, build_closed_loop
 from shfes_opt.system.plant import build_plant
@@ -150,6 +151,7 @@ class TuneResult(Result):
         return _figures(*self.loops, self.design_rpm)
 
 
+@single_blas_thread()
 def tune(speed_rpm: float | None = None, *, spec: TuningSpec | PathLike = DEFAULT_SPEC,
          model: ModelParams | PathLike | None = None, start: Controller | PathLike | None = None,
          max_iter: int | None = None, progress: TextIO | None = None) -> TuneResult:
