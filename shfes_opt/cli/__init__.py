@@ -24,7 +24,7 @@ import numpy as np
 from shfes_opt.inputs.params import FILE_KEY, InputError, one_line, read_input_file
 from shfes_opt.output.files import NonFiniteOutput, OutFolderError, first_nonfinite
 from shfes_opt.system.plant import build_plant
-from shfes_opt.workflows.common import MAX_OVERSPEED, claimed_model_file
+from shfes_opt.workflows.common import claimed_model_file, speed_within
 
 EXIT_BAD_INPUT = 2
 EXIT_EVALUATION = 3
@@ -128,11 +128,10 @@ def emit_text(text: str, what: str, head: str = "", tail: str = "") -> None:
 def check_speed(flag: str, rpm: float, rated: float, *, positive: bool = False) -> float:
     """A speed [rpm] from the command line: finite, >= 0 (> 0 with ``positive``) and at most MAX_OVERSPEED times
     the model's rated speed ``rated`` [rpm]."""
-    top = MAX_OVERSPEED * rated
-    if not (math.isfinite(rpm) and (rpm > 0 if positive else rpm >= 0) and rpm <= top):
-        raise UsageError(f"{flag} = {rpm!r}: must be in {'(0' if positive else '[0'}, {top:g}] rpm "
-                         f"({MAX_OVERSPEED:g} x "
-                         f"the model's rated {rated:g} rpm)")
+    try:
+        speed_within(flag, rpm, rated, positive=positive)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     return rpm
 
 

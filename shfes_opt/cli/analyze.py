@@ -12,7 +12,6 @@ import numpy as np
 from shfes_opt.analysis.check import speed_grid
 from shfes_opt.cli import (
     MAX_GRID_POINTS,
-    MAX_OVERSPEED,
     Parser,
     UsageError,
     build_plant_checked,
@@ -38,7 +37,7 @@ from shfes_opt.numerics.parallel import single_blas_thread
 from shfes_opt.output.files import locked_out_folder, write_folder
 from shfes_opt.tuning.schedule import load_schedule
 from shfes_opt.workflows.analyze import analyze, sweep
-from shfes_opt.workflows.common import rated_rpm
+from shfes_opt.workflows.common import MAX_OVERSPEED, rated_rpm
 
 
 def _parser() -> argparse.ArgumentParser:

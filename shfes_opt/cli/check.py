@@ -16,7 +16,6 @@ import sys
 
 from shfes_opt.cli import (
     MAX_GRID_POINTS,
-    MAX_OVERSPEED,
     Parser,
     UsageError,
     build_plant_checked,
@@ -31,7 +30,7 @@ from shfes_opt.inputs.data import DEFAULT_MODEL, record_name
 from shfes_opt.inputs.model import MAX_EDDY_ORDER, load_model
 from shfes_opt.numerics.parallel import single_blas_thread
 from shfes_opt.workflows.check import NoClaims, plan_check, run_check
-from shfes_opt.workflows.common import rated_rpm
+from shfes_opt.workflows.common import MAX_OVERSPEED, rated_rpm
 
 
 def _parser() -> argparse.ArgumentParser:

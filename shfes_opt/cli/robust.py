@@ -36,9 +36,13 @@ from shfes_opt.inputs.data import record_name
 from shfes_opt.inputs.model import load_model
 from shfes_opt.inputs.uncertainty import load_uncertainty
 from shfes_opt.output.files import locked_out_folder, write_folder
-from shfes_opt.workflows.check import NoClaims, plan_check
 from shfes_opt.workflows.common import rated_rpm
-from shfes_opt.workflows.robust import DEFAULT_UNCERTAINTY, MAX_DRAWS, monte_carlo
+from shfes_opt.workflows.robust import (
+    DEFAULT_UNCERTAINTY,
+    MAX_DRAWS,
+    monte_carlo,
+    plan_draws,
+)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -83,10 +87,7 @@ def _main(args) -> int:
     check_input_file(args.uncertainty)
     unc = load_uncertainty(args.uncertainty)
     model = load_model(unc.model_path())
-    try:
-        plan = plan_check(args.file, args.from_rpm, args.to_rpm, args.step, model=model, claimed=True)
-    except NoClaims:
-        plan = plan_check(args.file, args.from_rpm, args.to_rpm, args.step, model=model)
+    plan, _ = plan_draws(args.file, unc, args.from_rpm, args.to_rpm, args.step)
     if not 0 <= plan.from_rpm <= plan.to_rpm:
         raise UsageError(f"{args.file}: range {plan.from_rpm:g}..{plan.to_rpm:g} rpm: need 0 <= from <= to")
     check_speed("--to" if args.to_rpm is not None else f"{args.file}: claims.to_rpm", plan.to_rpm, rated_rpm(model))
@@ -114,7 +115,8 @@ def _main(args) -> int:
     for d in r.failing:
         short = ", ".join(f for f in r.floors.checks if not d.met[f])
         print(f"draw {d.index} fails {short} (least damping {_value(d.worst['min_damping_ratio'])}, sensitivity "
-              f"peak {_value(d.worst['sensitivity_peak'])}): shfes-check {args.file} --claimed{band} --model "
+              f"peak {_value(d.worst['sensitivity_peak'])}): shfes-check {args.file}"
+              f"{' --claimed' if r.claimed else ''}{band} --model "
               f"{out / f'failing/draw-{d.index}.toml'}")
     return 0 if r.passed else 1
 

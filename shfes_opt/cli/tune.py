@@ -18,13 +18,13 @@ import math
 import sys
 from pathlib import Path
 
-from shfes_opt.cli import MAX_OVERSPEED, Parser, UsageError, check_speed, run, stage
+from shfes_opt.cli import Parser, UsageError, check_speed, run, stage
 from shfes_opt.inputs.data import DEFAULT_MODEL, DEFAULT_SPEC, record_name
 from shfes_opt.inputs.model import load_model
 from shfes_opt.numerics.parallel import single_blas_thread
 from shfes_opt.output.files import locked_out_folder, write_folder
 from shfes_opt.tuning.spec import load_spec
-from shfes_opt.workflows.common import rated_rpm
+from shfes_opt.workflows.common import MAX_OVERSPEED, rated_rpm
 from shfes_opt.workflows.tune import TuneResult, tune
 
 

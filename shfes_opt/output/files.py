@@ -57,7 +57,11 @@ def csv_bytes(rows: Iterable[Mapping[str, Any]], fieldnames: list[str] | None = 
     return text.getvalue().encode()
 
 
-def png_bytes(fig, dpi: int) -> bytes:
+#: Resolution of the result figures [dots per inch] (the sweep's and the simulator's keep their own, 120 and 80).
+FIGURE_DPI = 110
+
+
+def png_bytes(fig, dpi: int = FIGURE_DPI) -> bytes:
     """A matplotlib figure as PNG bytes at ``dpi`` [dots per inch], its bounding box tight."""
     buf = BytesIO()
     fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
@@ -250,9 +254,9 @@ def _fsync_tree(folder: Path) -> None:
 
 
 def write_folder(target: str | Path, files: dict[str, bytes]) -> None:
-    """Write ``files`` (name -> bytes; a name may hold a subfolder, ``failing/draw-3.toml``) as the folder ``target``, whole or not at all (:class:`building_folder`);
-    a JSON, CSV or TOML file holding NaN or infinity is refused (:class:`NonFiniteOutput`) before anything is
-    written."""
+    """Write ``files`` (name -> bytes; a name may hold a subfolder, ``failing/draw-3.toml``) as the folder
+    ``target``, whole or not at all (:class:`building_folder`); a JSON, CSV or TOML file holding NaN or infinity
+    is refused (:class:`NonFiniteOutput`) before anything is written."""
     for name, blob in files.items():
         require_finite_file(name, blob)
     with building_folder(target) as tmp:

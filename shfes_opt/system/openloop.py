@@ -104,7 +104,7 @@ class OpenLoopReport(Result):
         """``open_loop.json``, ``open_loop.txt``, ``poles.png`` and the resolved model."""
         return {"open_loop.json": json_bytes(self.summary()), "open_loop.txt": (self.to_text() + "\n").encode(),
                 "model.resolved.json": json_bytes(self.resolved_model),
-                **{n: png_bytes(f, 110) for n, f in self.plot().items()}}
+                **{n: png_bytes(f) for n, f in self.plot().items()}}
 
     def plot(self) -> dict[str, Figure]:
         """``poles.png``: the open-loop poles below 2 kHz (unstable ones marked)."""

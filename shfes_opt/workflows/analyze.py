@@ -27,7 +27,12 @@ from shfes_opt.inputs.model import ModelParams
 from shfes_opt.numerics.campbell import CampbellSweep
 from shfes_opt.numerics.iso14839 import ZONE_LIMITS, zone
 from shfes_opt.numerics.parallel import single_blas_thread
-from shfes_opt.output.files import csv_bytes, json_bytes, png_bytes, require_finite
+from shfes_opt.output.files import (
+    csv_bytes,
+    json_bytes,
+    png_bytes,
+    require_finite,
+)
 from shfes_opt.output.result import Result
 from shfes_opt.system.closedloop import ClosedLoop, build_closed_loop
 from shfes_opt.system.openloop import OpenLoopReport, open_loop_report
@@ -47,9 +52,6 @@ from shfes_opt.workflows.common import (
 CAMPBELL_F_MAX_HZ = 400.0
 #: Resolution of the sweep's figures [dots per inch].
 SWEEP_DPI = 120
-#: Resolution of the one-speed figures [dots per inch].
-FIGURE_DPI = 110
-
 
 def _controller_info(controller: Controller) -> dict:
     return {"name": controller.name, "path": record_name(controller.path) if controller.path else "",
@@ -99,7 +101,7 @@ class ClosedLoopResult(Result):
         return {"analysis.json": json_bytes(self.summary()), "analysis.txt": (self.to_text() + "\n").encode(),
                 "controller.toml": self.controller.save_toml().encode(),
                 "model.resolved.json": json_bytes(self.model.resolved()),
-                **{n: png_bytes(f, FIGURE_DPI) for n, f in self.plot().items()}}
+                **{n: png_bytes(f) for n, f in self.plot().items()}}
 
     def plot(self) -> dict[str, Figure]:
         """``poles.png`` (below 1 kHz) and ``sensitivity.png`` (|S| per axis with the ISO 14839-3 limits)."""

@@ -34,9 +34,6 @@ from shfes_opt.workflows.common import (
 
 #: The speed range checked when neither the call nor the claims give one [rpm]: the paper's operating range.
 DEFAULT_RANGE_RPM = (2500.0, 5000.0)
-#: Resolution of the check's figure [dots per inch].
-FIGURE_DPI = 110
-
 
 class NoClaims(ValueError):
     """A check asked for the claimed range and floors of a file that claims nothing."""
@@ -141,7 +138,7 @@ class CheckReport(Result):
     def files(self) -> dict[str, bytes]:
         """``check.json``, ``check.png`` and the resolved model."""
         return {"check.json": json_bytes(self.summary()), "model.resolved.json": json_bytes(self.model.resolved()),
-                **{n: png_bytes(f, FIGURE_DPI) for n, f in self.plot().items()}}
+                **{n: png_bytes(f) for n, f in self.plot().items()}}
 
     def plot(self) -> dict[str, Figure]:
         """``check.png``: max real part, least damping, sensitivity peak and amplifier fractions against speed,

@@ -62,12 +62,17 @@ def rated_rpm(model: ModelParams) -> float:
     return to_rpm(model.rotor.rated_speed_rad_per_s)
 
 
-def require_speed(name: str, speed_rpm: float, model: ModelParams, *, positive: bool = False) -> float:
-    """A speed argument [rpm]: finite, >= 0 (> 0 with ``positive``), at most MAX_OVERSPEED x the rated speed;
-    ValueError naming the argument otherwise."""
-    top = MAX_OVERSPEED * rated_rpm(model)
+def speed_within(name: str, speed_rpm: float, rated: float, *, positive: bool = False) -> float:
+    """A speed [rpm] named ``name``: finite, >= 0 (> 0 with ``positive``), at most MAX_OVERSPEED x the rated speed
+    ``rated`` [rpm]; ValueError naming it otherwise (the commands say the same with their flag's name)."""
+    top = MAX_OVERSPEED * rated
     v = float(speed_rpm)
     if not (math.isfinite(v) and (v > 0 if positive else v >= 0) and v <= top):
         raise ValueError(f"{name} = {speed_rpm!r}: must be in {'(0' if positive else '[0'}, {top:g}] rpm "
-                         f"({MAX_OVERSPEED:g} x the model's rated {rated_rpm(model):g} rpm)")
+                         f"({MAX_OVERSPEED:g} x the model's rated {rated:g} rpm)")
     return v
+
+
+def require_speed(name: str, speed_rpm: float, model: ModelParams, *, positive: bool = False) -> float:
+    """:func:`speed_within` the model's rated speed."""
+    return speed_within(name, speed_rpm, rated_rpm(model), positive=positive)

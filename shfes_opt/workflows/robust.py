@@ -44,7 +44,7 @@ from shfes_opt.output.files import (
     png_bytes,
 )
 from shfes_opt.tuning.schedule import GainSchedule
-from shfes_opt.workflows.check import FIGURE_DPI, NoClaims, plan_check, run_check
+from shfes_opt.workflows.check import CheckPlan, NoClaims, plan_check, run_check
 from shfes_opt.workflows.common import PathLike, Result
 
 #: The shipped uncertainty box (``tuning/uncertainty.toml``).
@@ -251,7 +251,7 @@ class MonteCarloResult(Result):
         every failing draw's model file; the same bytes for any number of workers."""
         return {"report.json": json_bytes(self.summary()), "draws.csv": csv_bytes(self.rows()),
                 "uncertainty.toml": self.uncertainty_bytes,
-                **{n: png_bytes(f, FIGURE_DPI) for n, f in self.plot().items()}, **self.failing_models()}
+                **{n: png_bytes(f) for n, f in self.plot().items()}, **self.failing_models()}
 
     def plot(self) -> dict[str, Figure]:
         """``robust.png``: histograms over the checked draws of the least damping and the worst sensitivity peak,
@@ -273,6 +273,19 @@ class MonteCarloResult(Result):
         fig.suptitle(f"{self.target}: {len(self.checked) - len(self.failing)} of {len(self.checked)} draws pass "
                      f"({len(self.refused)} refused), seed {self.seed}", fontsize=10)
         return {"robust.png": fig}
+
+
+def plan_draws(target: Controller | GainSchedule | PathLike, uncertainty: Uncertainty, from_rpm: float | None,
+               to_rpm: float | None, step_rpm: float, *, claimed: bool = True) -> tuple[CheckPlan, bool]:
+    """The check every draw runs, on the uncertainty's nominal model: the target's claimed range and floors when
+    ``claimed`` and it claims any, else the check's defaults (the values given here override either). Returns
+    the plan and whether it is the claimed one."""
+    if claimed:
+        try:
+            return plan_check(target, from_rpm, to_rpm, step_rpm, model=uncertainty.model_path(), claimed=True), True
+        except NoClaims:
+            pass
+    return plan_check(target, from_rpm, to_rpm, step_rpm, model=uncertainty.model_path()), False
 
 
 @single_blas_thread()
@@ -329,11 +342,7 @@ def monte_carlo(target: Controller | GainSchedule | PathLike, uncertainty: PathL
     model_text = read_input_file(unc.model_path()).decode("utf-8")
     points = unc.sample(int(draws), int(seed))
     ref = str(target) if isinstance(target, (str, Path)) else target
-    try:                                         # the nominal plan: the target loads, the range and floors
-        plan = plan_check(ref, from_rpm, to_rpm, step_rpm, model=unc.model_path(), claimed=claimed)
-    except NoClaims:
-        claimed = False
-        plan = plan_check(ref, from_rpm, to_rpm, step_rpm, model=unc.model_path())
+    plan, claimed = plan_draws(ref, unc, from_rpm, to_rpm, step_rpm, claimed=claimed)
     controller, theta = plan.controller, plan.theta
     args = [(ref, unc_path, i, tuple(float(v) for v in points[i]), int(seed), plan.from_rpm, plan.to_rpm,
              plan.step_rpm, claimed) for i in range(int(draws))]
@@ -384,4 +393,4 @@ def _on_dask(scheduler: Any, args: list[tuple], bar) -> tuple[list[Draw], str]:
 
 
 __all__ = ["DEFAULT_UNCERTAINTY", "Draw", "MonteCarloResult", "check_draw", "clopper_pearson_upper", "label",
-           "monte_carlo"]
+           "monte_carlo", "plan_draws"]

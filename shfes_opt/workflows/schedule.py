@@ -40,7 +40,7 @@ from shfes_opt.tuning.nlp import SolveResult, TuningProblem
 from shfes_opt.tuning.schedule import GainSchedule
 from shfes_opt.tuning.spec import TuningSpec, load_spec, speeds_around
 from shfes_opt.workflows.common import PathLike, Result, as_model, require_speed
-from shfes_opt.workflows.tune import FIGURE_DPI, NotMet
+from shfes_opt.workflows.tune import NotMet
 
 #: Rounds of adding a design point midway where the interpolated schedule falls short.
 MAX_REFINEMENTS = 2
@@ -129,7 +129,7 @@ class ScheduleResult(Result):
                "gains.csv": _gains_csv(self.grid_rpm, self.gains, free, idx), "per_speed.csv": csv_bytes(rows),
                "spec.toml": _read(self.spec.path), "model.resolved.json": json_bytes(self.model.resolved()),
                "report.json": json_bytes(self.summary())}
-        out.update({n: png_bytes(f, FIGURE_DPI) for n, f in _figures(self.grid_rpm, rows, self.gains, free,
+        out.update({n: png_bytes(f) for n, f in _figures(self.grid_rpm, rows, self.gains, free,
                                                                         idx).items()})
         return out
 

@@ -35,9 +35,6 @@ from shfes_opt.tuning.spec import TuningSpec, load_spec
 from shfes_opt.units import to_rad_per_s
 from shfes_opt.workflows.common import PathLike, Result, as_model, require_speed
 
-#: Resolution of the tuner's and the schedule's figures [dots per inch].
-FIGURE_DPI = 110
-
 
 class NotMet(ValueError):
     """A result that does not meet its spec has no folder: saving it is refused (the folder would claim it)."""
@@ -140,7 +137,7 @@ class TuneResult(Result):
                "report.json": json_bytes(self.summary()), "spec.toml": Path(self.spec.path).read_bytes(),
                "start-controller.toml": Path(self.spec.start.path).read_bytes(),
                "model.resolved.json": json_bytes(self.model.resolved())}
-        out.update({name: png_bytes(fig, FIGURE_DPI) for name, fig in self.plot().items()})
+        out.update({name: png_bytes(fig) for name, fig in self.plot().items()})
         return out
 
     def plot(self) -> dict[str, Figure]:
