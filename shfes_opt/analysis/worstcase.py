@@ -1,0 +1,215 @@
+"""The worst plant of an uncertainty box, searched: corners of the box, then a local NLP with exact gradients
+(issue 17, item 2).
+
+The search maximises each *row* of a vector of goal values ``g(x, speed)`` over the box ``lo <= x <= hi`` of the
+uncertain parameters ``x``, speed by speed of a grid; a row is met where ``g <= 0`` (the tuning goals' own
+normalisation: :mod:`shfes_opt.tuning.goals`). It is generic in ``g``: an *evaluator* is any callable
+``evaluate(x, speed_rpm) -> (values (r,), gradients (r, p))``; :class:`LoopRows` is the one for a closed loop
+with the uncertain parameters as symbolic inputs (:mod:`shfes_opt.system.parametric`), whose gradients are exact
+(CasADi Jacobians of the loop's matrices, eigenvalue and frequency-response derivatives of
+:mod:`shfes_opt.tuning.derivatives`).
+
+For each row, in three stages:
+
+1. **Nominal**: every speed of the grid at the nominal point; the row's worst speed.
+2. **Corners**: at that speed, the row's gradient ranks the parameters by ``|dg/dx_j| (hi_j - lo_j)``, its
+   first-order reach; the ``2^k`` corners of the ``k`` most influential parameters (the others at the end their
+   gradient's sign points to) are evaluated, the worst is re-swept over the grid for its own worst speed. The box
+   has 2^26 corners: this screens the ones a first-order model calls worst, not all.
+3. **Local NLP**: from the worst corner, L-BFGS-B (box bounds, the exact gradient) maximises the row at that speed;
+   where the optimum's worst speed of the grid moves, once more from there.
+
+A local search finds *a* bad plant, not the worst: every value it reports is a lower bound on the worst case over
+the box (the row's true maximum may be larger, at a plant it did not reach). What it does give is a plant, which
+the verification then checks over the whole claimed range at every speed with the plant rebuilt from its model
+file (:func:`shfes_opt.workflows.worstcase.worst_case`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize
+
+from shfes_opt.analysis.metrics import modal_form_of
+from shfes_opt.tuning.derivatives import LoopDerivatives
+from shfes_opt.tuning.goals import CaseEval, Goal, MaxSensitivity
+from shfes_opt.units import RPM
+
+Evaluator = Callable[[np.ndarray, float], tuple[np.ndarray, np.ndarray]]
+
+#: Parameters whose corners are combined in the corner stage (2^4 = 16 corners per row and speed): the first-order
+#: reach of the fifth is, in the default box, a fraction of the first four's (see the report's ``ranked`` keys).
+SCREEN_KEYS = 4
+#: L-BFGS-B iterations of one local search (each one evaluation or a few at one speed).
+LOCAL_ITERATIONS = 25
+
+
+@dataclass(frozen=True)
+class RowWorst:
+    """The worst plant found for one row: its point ``x``, speed and value, with the stages' values beside.
+
+    ``value`` is a lower bound on the row's maximum over the box (at the grid's speeds), found by ``stage``
+    ("nominal", "corner" or "local"); ``ranked`` the parameters' indices by first-order reach at the nominal
+    point, most first.
+    """
+
+    name: str
+    x: np.ndarray
+    speed_rpm: float
+    value: float
+    stage: str
+    nominal_value: float
+    nominal_speed_rpm: float
+    corner_value: float
+    corner_x: np.ndarray
+    corner_speed_rpm: float
+    ranked: tuple[int, ...]
+    local_message: str = ""
+
+
+@dataclass
+class _Cache:
+    """Evaluations by (point, speed): the stages revisit points (the nominal, shared corners)."""
+
+    evaluate: Evaluator
+    store: dict = field(default_factory=dict)
+    count: int = 0
+
+    def __call__(self, x: np.ndarray, rpm: float) -> tuple[np.ndarray, np.ndarray]:
+        key = (tuple(np.round(np.asarray(x, float), 15)), float(rpm))
+        if key not in self.store:
+            self.count += 1
+            v, g = self.evaluate(np.asarray(x, float), float(rpm))
+            self.store[key] = (np.asarray(v, float), np.asarray(g, float))
+        return self.store[key]
+
+    def sweep(self, x: np.ndarray, speeds: np.ndarray, row: int) -> tuple[float, float]:
+        """The row's largest value over the speeds and its speed."""
+        vals = [self(x, s)[0][row] for s in speeds]
+        k = int(np.argmax(vals))
+        return float(vals[k]), float(speeds[k])
+
+
+def corner_points(grad: np.ndarray, lo: np.ndarray, hi: np.ndarray, nominal: np.ndarray,
+                  k: int) -> tuple[np.ndarray, tuple[int, ...]]:
+    """The ``2^k`` corners of the ``k`` parameters of largest first-order reach ``|grad_j| (hi_j - lo_j)``, every
+    other parameter at the end ``sign(grad_j)`` points to (nominal where the gradient is zero), and the ranking
+    of all parameters by reach (most first). Shape ``(2^k, p)``."""
+    reach = np.abs(grad) * (hi - lo)
+    ranked = tuple(int(j) for j in np.argsort(-reach, kind="stable"))
+    base = np.where(grad > 0, hi, np.where(grad < 0, lo, nominal))
+    chosen = [j for j in ranked[:k] if reach[j] > 0]
+    out = np.tile(base, (2 ** len(chosen), 1))
+    for i in range(out.shape[0]):
+        for b, j in enumerate(chosen):
+            out[i, j] = hi[j] if (i >> b) & 1 else lo[j]
+    return out, ranked
+
+
+def _local(cache: _Cache, row: int, x0: np.ndarray, rpm: float, lo: np.ndarray, hi: np.ndarray,
+           max_iter: int) -> tuple[np.ndarray, str]:
+    """Maximise one row at one speed from ``x0`` over the box (L-BFGS-B on the unit box, exact gradient)."""
+    span = np.where(hi > lo, hi - lo, 1.0)
+    free = hi > lo
+
+    def point(u: np.ndarray) -> np.ndarray:
+        x = x0.copy()
+        x[free] = lo[free] + np.clip(u, 0.0, 1.0) * span[free]
+        return x
+
+    def fun(u: np.ndarray) -> tuple[float, np.ndarray]:
+        v, g = cache(point(u), rpm)
+        return -float(v[row]), -(g[row][free] * span[free])
+
+    u0 = (x0[free] - lo[free]) / span[free]
+    res = minimize(fun, u0, jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * int(free.sum()),
+                   options={"maxiter": max_iter})
+    x = point(res.x)
+    # L-BFGS-B may end on a point no better than its start (a corner already at a local maximum)
+    if cache(x, rpm)[0][row] < cache(x0, rpm)[0][row]:
+        x = x0.copy()
+    return x, str(res.message)
+
+
+def search(evaluate: Evaluator, names: tuple[str, ...] | list[str], lo: np.ndarray, hi: np.ndarray,
+           nominal: np.ndarray, speeds_rpm: np.ndarray, *, screen_keys: int = SCREEN_KEYS,
+           max_iter: int = LOCAL_ITERATIONS, rows: tuple[int, ...] | None = None,
+           progress: Callable[[str], None] | None = None) -> tuple[list[RowWorst], int]:
+    """The worst plant found for each row (module docstring), and the number of evaluations made.
+
+    Parameters
+    ----------
+    evaluate
+        ``evaluate(x, speed_rpm) -> (values (r,), gradients (r, p))``, rows met at ``<= 0``.
+    names
+        The r rows' names.
+    lo, hi, nominal
+        The box and its nominal point, shape (p,).
+    speeds_rpm
+        The grid of speeds the worst speed is sought on [rpm].
+    rows
+        The rows to search (default: all).
+    """
+    lo, hi, nominal = (np.asarray(a, float) for a in (lo, hi, nominal))
+    speeds = np.asarray(speeds_rpm, float)
+    cache = _Cache(evaluate)
+    out = []
+    for r in (range(len(names)) if rows is None else rows):
+        v0, s0 = cache.sweep(nominal, speeds, r)
+        corners, ranked = corner_points(cache(nominal, s0)[1][r], lo, hi, nominal, screen_keys)
+        vals = [cache(c, s0)[0][r] for c in corners]
+        cx = corners[int(np.argmax(vals))]
+        cv, cs = cache.sweep(cx, speeds, r)
+        x, s, message = cx, cs, ""
+        for _ in range(2):                       # the optimum's worst speed may move: once more from there
+            x, message = _local(cache, r, x, s, lo, hi, max_iter)
+            v, s_new = cache.sweep(x, speeds, r)
+            if s_new == s:
+                break
+            s = s_new
+        v, s = cache.sweep(x, speeds, r)
+        best = max(((v0, "nominal", nominal, s0), (cv, "corner", cx, cs), (v, "local", x, s)), key=lambda t: t[0])
+        out.append(RowWorst(name=names[r], x=best[2].copy(), speed_rpm=best[3], value=best[0], stage=best[1],
+                            nominal_value=v0, nominal_speed_rpm=s0, corner_value=cv, corner_x=cx.copy(),
+                            corner_speed_rpm=cs, ranked=ranked, local_message=message))
+        if progress is not None:
+            progress(f"{names[r]}: nominal {v0:+.4g} at {s0:g} rpm, corner {cv:+.4g} at {cs:g} rpm, "
+                     f"local {v:+.4g} at {s:g} rpm ({cache.count} evaluations so far)")
+    return out, cache.count
+
+
+class LoopRows:
+    """The spec's goals as search rows, for a closed loop whose tuning vector is ``[controller theta; x]``
+    (a :class:`~shfes_opt.system.parametric.ParametricLoop`): values met at ``<= 0`` and their exact gradients
+    with respect to ``x``.
+
+    The rows are the goals' own (:mod:`shfes_opt.tuning.goals`: the damping floors, the decay, the three groups'
+    sensitivity peaks, the amplifier voltage, current and DAC amplitudes), with the sensitivity rows made
+    ``KS peak / peak limit - 1`` (the tuner subtracts its epigraph variable instead).
+    """
+
+    def __init__(self, loop, theta_of_rpm: Callable[[float], np.ndarray], goals: tuple[Goal, ...]):
+        self.loop = loop
+        self.theta_of_rpm = theta_of_rpm
+        self.goals = goals
+        self.deriv = LoopDerivatives(loop.cl)
+        self.names = tuple(n for g in goals for n in g.names())
+
+    def __call__(self, x: np.ndarray, rpm: float) -> tuple[np.ndarray, np.ndarray]:
+        th = self.loop.theta(self.theta_of_rpm(rpm), x)
+        omega = rpm * RPM
+        lin = self.loop.cl.linearize(omega, th)
+        ev = CaseEval(f"x @ {rpm:g} rpm", rpm, self.loop.cl, lin, modal_form_of(self.loop.cl, lin),
+                      self.deriv(omega, th), th.size)
+        vals, grads = [], []
+        for goal in self.goals:
+            v, g = goal.evaluate(ev)
+            if isinstance(goal, MaxSensitivity):
+                v, g = v / goal.peak - 1.0, g / goal.peak
+            vals.append(v)
+            grads.append(g)
+        n_c = self.loop.n_controller_theta
+        return np.concatenate(vals), np.vstack(grads)[:, n_c:]

@@ -1,0 +1,66 @@
+"""The worst-case search (shfes_opt.analysis.worstcase) on loops whose worst case is known in closed form."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from shfes_opt.analysis.worstcase import corner_points, search
+
+M_KG, K0, C0, FLOOR = 10.0, 4.0e4, 60.0, 0.05
+
+
+def oscillator(x: np.ndarray, rpm: float) -> tuple[np.ndarray, np.ndarray]:
+    """A mass on a spring k = K0 x0 (1 + (rpm/5000)^2) and a damper c = C0 x1; the third parameter acts nowhere.
+
+    Damping ratio zeta = c / (2 sqrt(k m)), closed form; the row (FLOOR - zeta)/FLOOR is worst at the stiffest
+    spring, the weakest damper and the top speed: the corner (hi, lo) at 5000 rpm.
+    """
+    s = 1.0 + (rpm / 5000.0) ** 2
+    k, c = K0 * x[0] * s, C0 * x[1]
+    zeta = c / (2.0 * np.sqrt(k * M_KG))
+    dzeta = np.array([-0.5 * zeta / x[0], zeta / x[1], 0.0])
+    return np.array([(FLOOR - zeta) / FLOOR]), (-dzeta / FLOOR)[None, :]
+
+
+def test_the_search_finds_the_closed_form_worst_corner_and_speed():
+    lo, hi, nominal = np.array([0.8, 0.7, 0.9]), np.array([1.2, 1.3, 1.1]), np.ones(3)
+    speeds = np.linspace(2500.0, 5000.0, 11)
+    (worst,), n = search(oscillator, ["damping"], lo, hi, nominal, speeds)
+    assert worst.x[:2] == pytest.approx([1.2, 0.7], abs=1e-12)
+    assert worst.speed_rpm == 5000.0
+    zeta = C0 * 0.7 / (2.0 * np.sqrt(K0 * 1.2 * 2.0 * M_KG))
+    assert worst.value == pytest.approx((FLOOR - zeta) / FLOOR, rel=1e-12)
+    assert worst.corner_value == pytest.approx(worst.value, rel=1e-12)    # the corner stage already had it
+    assert worst.value > worst.nominal_value
+    assert worst.ranked[:2] in ((0, 1), (1, 0)) and worst.ranked[2] == 2   # the idle parameter ranks last
+    assert n > 0
+
+
+def bowl(x: np.ndarray, rpm: float) -> tuple[np.ndarray, np.ndarray]:
+    """A row with its maximum inside the box, at (0.3, -0.1, anything), higher at lower speed: no corner is it."""
+    w = 1.0 + rpm / 1e4
+    v = 1.0 - w * ((x[0] - 0.3) ** 2 + 2.0 * (x[1] + 0.1) ** 2)
+    g = -w * np.array([2.0 * (x[0] - 0.3), 4.0 * (x[1] + 0.1), 0.0])
+    return np.array([v]), g[None, :]
+
+
+def test_the_local_stage_reaches_an_interior_maximum():
+    lo, hi = -np.ones(3), np.ones(3)
+    (worst,), _ = search(bowl, ["bowl"], lo, hi, np.zeros(3) + 0.9, np.array([1000.0, 2000.0, 3000.0]))
+    assert worst.stage == "local"
+    assert worst.x[:2] == pytest.approx([0.3, -0.1], abs=1e-5)
+    assert worst.speed_rpm == 1000.0
+    assert worst.value == pytest.approx(1.0, abs=1e-9)
+    assert worst.value > worst.corner_value
+
+
+def test_corner_points_combine_the_most_influential_ends():
+    grad = np.array([0.1, -3.0, 0.0, 2.0, -0.5])
+    lo, hi, nominal = -np.ones(5), np.ones(5) * 2, np.zeros(5)
+    pts, ranked = corner_points(grad, lo, hi, nominal, k=2)
+    assert ranked[:2] == (1, 3)
+    assert pts.shape == (4, 5) and len({tuple(p) for p in pts}) == 4
+    # the others at the end their gradient points to, the idle one nominal
+    assert np.all(pts[:, 0] == 2.0) and np.all(pts[:, 2] == 0.0) and np.all(pts[:, 4] == -1.0)
+    assert {(p[1], p[3]) for p in pts} == {(-1.0, -1.0), (-1.0, 2.0), (2.0, -1.0), (2.0, 2.0)}
