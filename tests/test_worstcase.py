@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from shfes_opt.analysis.worstcase import corner_points, search
+from shfes_opt.tuning.derivatives import NEEDED, LoopDerivatives
 
 M_KG, K0, C0, FLOOR = 10.0, 4.0e4, 60.0, 0.05
 
@@ -64,3 +65,16 @@ def test_corner_points_combine_the_most_influential_ends():
     # the others at the end their gradient points to, the idle one nominal
     assert np.all(pts[:, 0] == 2.0) and np.all(pts[:, 2] == 0.0) and np.all(pts[:, 4] == -1.0)
     assert {(p[1], p[3]) for p in pts} == {(-1.0, -1.0), (-1.0, 2.0), (2.0, -1.0), (2.0, 2.0)}
+
+
+def test_loop_derivatives_of_a_slice_of_theta_are_those_columns_of_the_full_ones(cl_mimo):
+    full, part = LoopDerivatives(cl_mimo), LoopDerivatives(cl_mimo, wrt=slice(2, 6))
+    assert part.n_theta == 4
+    th, w = cl_mimo.controller.pack(), 400.0
+    a, b = full(w, th), part(w, th)
+    for name in NEEDED:
+        dense = np.zeros((full.n_theta, *a[name].shape))
+        np.add.at(dense, (a[name].par, a[name].rows, a[name].cols), a[name].values)
+        sub = np.zeros((4, *b[name].shape))
+        np.add.at(sub, (b[name].par, b[name].rows, b[name].cols), b[name].values)
+        assert np.array_equal(sub, dense[2:6]), name

@@ -195,7 +195,7 @@ class LoopRows:
         self.loop = loop
         self.theta_of_rpm = theta_of_rpm
         self.goals = goals
-        self.deriv = LoopDerivatives(loop.cl)
+        self.deriv = LoopDerivatives(loop.cl, wrt=slice(loop.n_controller_theta, None))   # d/dx alone
         self.names = tuple(n for g in goals for n in g.names())
 
     def __call__(self, x: np.ndarray, rpm: float) -> tuple[np.ndarray, np.ndarray]:
@@ -203,7 +203,7 @@ class LoopRows:
         omega = rpm * RPM
         lin = self.loop.cl.linearize(omega, th)
         ev = CaseEval(f"x @ {rpm:g} rpm", rpm, self.loop.cl, lin, modal_form_of(self.loop.cl, lin),
-                      self.deriv(omega, th), th.size)
+                      self.deriv(omega, th), self.deriv.n_theta)
         vals, grads = [], []
         for goal in self.goals:
             v, g = goal.evaluate(ev)
@@ -211,5 +211,4 @@ class LoopRows:
                 v, g = v / goal.peak - 1.0, g / goal.peak
             vals.append(v)
             grads.append(g)
-        n_c = self.loop.n_controller_theta
-        return np.concatenate(vals), np.vstack(grads)[:, n_c:]
+        return np.concatenate(vals), np.vstack(grads)

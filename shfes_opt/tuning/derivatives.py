@@ -50,19 +50,24 @@ class SparseDerivative:
 
 
 class LoopDerivatives:
-    """CasADi Jacobians of the closed loop's linear matrices with respect to theta, evaluated per speed."""
+    """CasADi Jacobians of the closed loop's linear matrices with respect to theta, evaluated per speed.
 
-    def __init__(self, cl: ClosedLoop):
+    ``wrt`` (default: all of theta) restricts them to a slice of theta: the worst-case search differentiates a
+    loop whose theta is ``[controller; uncertain parameters]`` with respect to the parameters alone
+    (``n_theta`` is then the slice's length, the parameters' indices count from its start).
+    """
+
+    def __init__(self, cl: ClosedLoop, wrt: slice | None = None):
         f = cl.linear_function
-        n_theta = f.size1_in(1)
-        omega, theta = ca.SX.sym("omega"), ca.SX.sym("theta", n_theta)
+        omega, theta = ca.SX.sym("omega"), ca.SX.sym("theta", f.size1_in(1))
         outs = dict(zip(f.name_out(), f(omega, theta)))
-        self.n_theta = n_theta
+        by = theta if wrt is None else theta[wrt]
+        self.n_theta = by.numel()
         self._shapes, jacs = {}, []
         for name in NEEDED:
             m = outs[name]
             self._shapes[name] = m.shape
-            jacs.append(ca.jacobian(ca.vec(m), theta))
+            jacs.append(ca.jacobian(ca.vec(m), by))
         self.function = ca.Function("closed_loop_dlinear", [omega, theta], jacs, ["omega", "theta"], list(NEEDED))
         self._triplets = []
         for k, name in enumerate(NEEDED):
