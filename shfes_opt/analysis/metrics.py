@@ -7,6 +7,13 @@ Conventions
   precession and low housing modes); the maximum real part and the unstable count cover every pole.
 * The sensitivity of axis k is the transfer from an injection added to sensor k's signal to the controller's
   input on axis k, every loop closed (ISO 14839-3).
+* Rigid-body modes (nutation, precession, radial, axial) are the oscillatory poles below ``f_cap_hz`` whose
+  rotor share of kinetic energy (rotor and housing) is above :data:`RIGID_BODY_SHARE`
+  (:meth:`~shfes_opt.system.plant.Plant.rotor_energy_share`): the tuning goal
+  (:class:`~shfes_opt.tuning.goals.MinDamping`) and the check classify them by this one rule.
+* Decay rate: the least ``-Re lambda`` [1/s] over the oscillatory poles (damping below
+  :data:`~shfes_opt.numerics.poles.BRANCH_CUT_DAMPING`, any frequency) of the fitted loop, as the tuning goal
+  :class:`~shfes_opt.tuning.goals.MinDecay` defines it (the eddy fit's real stand-ins for the branch cut left out).
 * Harmonic response: runout harmonic n (Eq. 20) excites at n times the spin frequency, the imbalance
   (Eq. 14) at 1x. Their phases are unknown, so each output's amplitude is the SUM of the per-source
   amplitudes: a bound on the steady peak (reached when the phases line up).
@@ -25,7 +32,7 @@ from shfes_opt.numerics.campbell import CampbellSweep, campbell_sweep
 from shfes_opt.numerics.iso14839 import zone
 from shfes_opt.numerics.margins import Margins, loop_margins
 from shfes_opt.numerics.modal import ModalForm, PeakResult, diagonal_peaks, modal_form
-from shfes_opt.numerics.poles import damping_ratios
+from shfes_opt.numerics.poles import damping_ratios, oscillatory
 from shfes_opt.system.closedloop import LIN_OUTPUTS, ClosedLoop, LinearClosedLoop
 from shfes_opt.system.exact_eddy import ExactEddyResult, exact_verdict
 from shfes_opt.system.symmetry import closed_loop_basis
@@ -33,6 +40,9 @@ from shfes_opt.units import RPM, to_rad_per_s
 
 F_CAP_HZ = 1000.0
 SENS_BAND_HZ = (0.1, 5000.0)
+#: Rotor share of a mode's kinetic energy [-] above which it is a rotor rigid-body mode: more than half its
+#: energy in the rotor (the housing modes below 1 kHz carry a few per cent of it, the rigid-body modes over 90 %).
+RIGID_BODY_SHARE = 0.5
 
 
 @dataclass(frozen=True)
@@ -198,12 +208,43 @@ class ClosedLoopAnalysis:
         return "\n".join(lines)
 
 
+def physical_pole_sets(form: ModalForm) -> list[np.ndarray]:
+    """Per block of ``form``, the mask of its physical poles counted once: the upper half plane of a real block
+    (its conjugates are the same motion), every pole of the ``mu = j`` block (which stands for its conjugate)."""
+    return [np.ones(blk.lam.size, bool) if blk.paired else blk.lam.imag >= 0 for blk in form.blocks]
+
+
+def rotor_shares(cl: ClosedLoop, form: ModalForm, masks: list[np.ndarray]) -> np.ndarray:
+    """The rotor's share [-] of the kinetic energy of the poles ``masks`` selects, block by block of ``form``
+    (:meth:`~shfes_opt.system.plant.Plant.rotor_energy_share` of their eigenvectors), in block order."""
+    return np.concatenate([cl.plant.rotor_energy_share(np.asarray(blk.U @ blk.V[:, keep]))
+                           for blk, keep in zip(form.blocks, masks)])
+
+
+def rigid_body_poles(cl: ClosedLoop, form: ModalForm, f_cap_hz: float = F_CAP_HZ) -> np.ndarray:
+    """The loop's rotor rigid-body poles [1/s], each once (:func:`physical_pole_sets`): oscillatory, nonzero,
+    at most ``f_cap_hz`` [Hz] and more than :data:`RIGID_BODY_SHARE` of their kinetic energy in the rotor.
+    Only these poles' eigenvectors are formed (the rotor share is per column)."""
+    w_cap = 2 * np.pi * f_cap_hz
+    masks = [keep & (np.abs(blk.lam) <= w_cap) & (np.abs(blk.lam) > 0) & oscillatory(blk.lam)
+             for blk, keep in zip(form.blocks, physical_pole_sets(form))]
+    lam = np.concatenate([blk.lam[m] for blk, m in zip(form.blocks, masks)])
+    return lam[rotor_shares(cl, form, masks) > RIGID_BODY_SHARE] if lam.size else lam
+
+
+def least_decaying(lam: np.ndarray) -> complex:
+    """The oscillatory pole of ``lam`` [1/s] with the largest real part (the decay rate is minus its real part)."""
+    osc = lam[oscillatory(lam)]
+    return complex(osc[np.argmax(osc.real)]) if osc.size else complex(-np.inf)
+
+
 @dataclass(frozen=True)
 class SpeedMetrics:
     """The quantities the check and the sweep judge at one speed.
 
     ``peaks`` and ``harmonic`` are None when the fitted loop is unstable there (no steady state, no finite
-    peak); ``exact`` is the exact-eddy verdict (:mod:`shfes_opt.system.exact_eddy`), None when not asked for.
+    peak); ``exact`` is the exact-eddy verdict (:mod:`shfes_opt.system.exact_eddy`), None when not asked for;
+    ``rigid_body_poles`` the rotor rigid-body poles (:func:`rigid_body_poles`), None when not asked for.
     """
 
     speed_rpm: float
@@ -214,6 +255,19 @@ class SpeedMetrics:
     exact: ExactEddyResult | None = None
     poles: np.ndarray | None = field(default=None, repr=False)
     form: ModalForm | None = field(default=None, repr=False)
+    rigid_body_poles: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def decay_rate_per_s(self) -> float:
+        """The least decay rate ``-Re lambda`` [1/s] over the oscillatory poles (:func:`least_decaying`)."""
+        return -least_decaying(self.poles).real
+
+    @property
+    def rigid_body_damping_ratio(self) -> float:
+        """The least damping ratio of the rigid-body poles [-] (inf without any; NaN when not asked for)."""
+        if self.rigid_body_poles is None:
+            return float("nan")
+        return float(damping_ratios(self.rigid_body_poles).min()) if self.rigid_body_poles.size else float("inf")
 
 
 def modal_form_of(cl: ClosedLoop, lin: LinearClosedLoop) -> ModalForm:
@@ -223,23 +277,25 @@ def modal_form_of(cl: ClosedLoop, lin: LinearClosedLoop) -> ModalForm:
 
 def speed_metrics(cl: ClosedLoop, speed_rpm: float, theta: np.ndarray | None = None, *,
                   f_cap_hz: float = F_CAP_HZ, n_freq: int = 400, exact: bool = False,
-                  lin: LinearClosedLoop | None = None, steady: bool = True) -> SpeedMetrics:
+                  lin: LinearClosedLoop | None = None, steady: bool = True, rigid: bool = False) -> SpeedMetrics:
     """Poles (max real part, min damping below ``f_cap_hz``), sensitivity peaks, harmonic response and, with
     ``exact``, the exact-eddy verdict at one speed, from one linearisation (``lin``, made here if not given).
-    ``steady=False`` skips the sensitivity peaks and the harmonic response (for floors that need neither)."""
+    ``steady=False`` skips the sensitivity peaks and the harmonic response (for floors that need neither);
+    ``rigid`` classifies the rotor rigid-body poles (:func:`rigid_body_poles`, below ``f_cap_hz``)."""
     lin = cl.linearize(speed_rpm * RPM, theta) if lin is None else lin
     form = modal_form_of(cl, lin)
     lam = form.poles()
     max_re = float(lam.real.max())
     zeta = float(damping_ratios(lam)[np.abs(lam) <= 2 * np.pi * f_cap_hz].min())
     ex = exact_verdict(lin, form, cl.plant.eddy_fits, speed_rpm, f_cap_hz) if exact else None
+    rb = rigid_body_poles(cl, form, f_cap_hz) if rigid else None
     if max_re >= 0 or not steady:
-        return SpeedMetrics(float(speed_rpm), max_re, zeta, None, None, ex, lam, form)
+        return SpeedMetrics(float(speed_rpm), max_re, zeta, None, None, ex, lam, form, rb)
     d = lin.input_slice("d_in")
     tr = form.transfer(lin.C["e"], lin.B[:, d], lin.D["e"][:, d])
     peaks = diagonal_peaks(tr, lam, w_min=2 * np.pi * SENS_BAND_HZ[0], w_max=2 * np.pi * SENS_BAND_HZ[1], n=n_freq)
     return SpeedMetrics(float(speed_rpm), max_re, zeta, tuple(peaks), harmonic_amplitudes(cl, lin, form), ex, lam,
-                        form)
+                        form, rb)
 
 
 def analyze(cl: ClosedLoop, speed_rpm: float, theta: np.ndarray | None = None, *, f_cap_hz: float = F_CAP_HZ,

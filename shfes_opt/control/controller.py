@@ -280,8 +280,14 @@ def _cross_checks(top: Section, digital: Digital, derivative: DerivativeFilter,
                                                   "above 16 s)")
 
 
-#: Floors a controller file may claim to meet (see :mod:`shfes_opt.analysis.check`).
-CLAIMABLE_FLOORS = ("stability", "damping", "zone", "headroom")
+#: Floors every check judges by default (see :mod:`shfes_opt.analysis.check`).
+BASIC_FLOORS = ("stability", "damping", "zone", "headroom")
+#: Floors a controller file may claim to meet: the basic ones and the optional ones a tuning spec's goals give
+#: (rotor rigid-body damping, decay rate, DAC headroom), each with its value in the claims.
+CLAIMABLE_FLOORS = BASIC_FLOORS + ("rigid_body", "decay", "dac")
+#: The claims' key of each floor's value (the floors without one: stability).
+CLAIM_KEYS = {"damping": "min_damping", "zone": "zone", "headroom": "headroom", "rigid_body": "rigid_body_damping",
+              "decay": "min_decay_per_s", "dac": "dac_headroom"}
 
 
 def claimed_model(name: Any, error: Callable[[str], Exception]) -> str:
@@ -310,6 +316,12 @@ def _read_claims(cs: Section) -> dict[str, Any]:
         claims["zone"] = cs.string("zone", ("A", "B", "C", "D"))
     if "headroom" in floors:
         claims["headroom"] = cs.bare_number("headroom", nonnegative=True, hi=0.99)
+    if "rigid_body" in floors:
+        claims["rigid_body_damping"] = cs.bare_number("rigid_body_damping", nonnegative=True, hi=1.0)
+    if "decay" in floors:
+        claims["min_decay_per_s"] = cs.bare_number("min_decay_per_s", nonnegative=True, hi=1e4)
+    if "dac" in floors:
+        claims["dac_headroom"] = cs.bare_number("dac_headroom", nonnegative=True, hi=0.99)
     if cs.has("model"):
         claims["model"] = claimed_model(cs.string("model"), lambda reason: cs.error("model", cs.raw("model"), reason))
     cs.done()

@@ -192,6 +192,9 @@ CONTROLLER_RANGES = RangeTable("controller", {   # first match wins: gains.cross
     "claims.to_rpm": (0.0, 1e5, "a speed range of a flywheel, as from_rpm"),
     "claims.min_damping": (0.0, 1.0, "a damping ratio floor"),
     "claims.headroom": (0.0, 0.99, "a fraction of each amplifier limit kept free"),
+    "claims.rigid_body_damping": (0.0, 1.0, "a damping ratio floor of the rotor's rigid-body modes"),
+    "claims.min_decay_per_s": (0.0, 1e4, "a decay rate floor: 1e4 1/s is a 0.1 ms time constant, one sample"),
+    "claims.dac_headroom": (0.0, 0.99, "a fraction of the DAC range kept free"),
 })
 
 

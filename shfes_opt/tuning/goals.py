@@ -20,7 +20,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shfes_opt.analysis.metrics import harmonic_sources
+from shfes_opt.analysis.metrics import (
+    RIGID_BODY_SHARE,
+    harmonic_sources,
+    physical_pole_sets,
+    rotor_shares,
+)
 from shfes_opt.components.bearing import AXIS_GROUPS, GROUPS
 from shfes_opt.numerics.modal import ModalForm, diagonal_peaks
 from shfes_opt.numerics.poles import damping_ratios, oscillatory
@@ -58,7 +63,7 @@ class CaseEval:
 
     def _kept(self) -> list[np.ndarray]:
         """Per block, its physical poles once: the upper half plane of a real block, all of the j block."""
-        return [np.ones(blk.lam.size, bool) if blk.paired else blk.lam.imag >= 0 for blk in self.form.blocks]
+        return physical_pole_sets(self.form)
 
     def pole_values(self) -> np.ndarray:
         """Every physical pole once [1/s], in the order of :meth:`poles` (without the derivatives)."""
@@ -72,8 +77,7 @@ class CaseEval:
     def rotor_share(self) -> np.ndarray:
         """Rotor's share of each pole's kinetic energy (rotor and housing, with their mass matrices:
         :meth:`~shfes_opt.system.plant.Plant.rotor_energy_share`), same order as :meth:`poles`."""
-        return np.concatenate([self.cl.plant.rotor_energy_share(np.asarray(blk.U @ blk.V[:, keep]))
-                               for blk, keep in zip(self.form.blocks, self._kept())])
+        return rotor_shares(self.cl, self.form, self._kept())
 
 
 def _ks(values: np.ndarray, grads: np.ndarray, rho: float) -> tuple[float, np.ndarray]:
@@ -110,7 +114,8 @@ class MinDamping(Goal):
     """Damping ratio of every pole below ``f_max_hz`` at least ``floor`` (rotor rigid-body modes: ``rigid_floor``).
 
     Rigid-body modes (nutation, precession, radial, axial) are the poles whose rotor share of kinetic energy is
-    above one half. Values are ``KS((floor - zeta_i)/floor)``: <= 0 when met.
+    above :data:`~shfes_opt.analysis.metrics.RIGID_BODY_SHARE` (one half; the check's
+    :func:`~shfes_opt.analysis.metrics.rigid_body_poles` by the same rule). Values are ``KS((floor - zeta_i)/floor)``: <= 0 when met.
     """
 
     floor: float
@@ -127,7 +132,7 @@ class MinDamping(Goal):
         lam, dlam = lam[sel], dlam[sel]
         zeta, dzeta = _zeta_and_grad(lam, dlam)
         osc = oscillatory(lam)
-        rigid = osc & (ev.rotor_share()[sel] > 0.5)
+        rigid = osc & (ev.rotor_share()[sel] > RIGID_BODY_SHARE)
         out_v, out_g = [], []
         for mask, floor in ((osc, self.floor), (rigid, self.rigid_floor)):
             v, g = _ks((floor - zeta[mask]) / floor, -dzeta[mask] / floor, self.rho)

@@ -11,7 +11,7 @@ from typing import Callable
 import numpy as np
 from matplotlib.figure import Figure
 
-from shfes_opt.analysis.check import CheckResult, Floors, speed_grid
+from shfes_opt.analysis.check import OPTIONAL_FLOORS, CheckResult, Floors, speed_grid
 from shfes_opt.analysis.check import check as check_loop
 from shfes_opt.control.controller import Controller
 from shfes_opt.inputs.data import record_name
@@ -67,7 +67,9 @@ def plan_check(target: Controller | GainSchedule | PathLike, from_rpm: float | N
                min_damping: float | None = None, zone: str | None = None, headroom: float | None = None,
                claimed: bool = False, exact_eddy: bool = True) -> CheckPlan:
     """Resolve a check's inputs: a value given here, else (with ``claimed``) the target's claims, else the
-    default (2500-5000 rpm, :class:`Floors`). :class:`NoClaims` when ``claimed`` and the target has none."""
+    default (2500-5000 rpm, :class:`Floors`). The optional floors (rotor rigid-body damping, decay rate, DAC
+    headroom) are judged where the claims name them (a file written before they were claimable names none).
+    :class:`NoClaims` when ``claimed`` and the target has none."""
     controller, theta = _target(target)
     claims = controller.claims if claimed else {}
     if claimed and not claims:
@@ -78,7 +80,9 @@ def plan_check(target: Controller | GainSchedule | PathLike, from_rpm: float | N
     floors = Floors(min_damping=get(min_damping, "min_damping", Floors.min_damping),
                     zone=get(zone, "zone", Floors.zone),
                     headroom=get(headroom, "headroom", Floors.headroom), exact_eddy=exact_eddy,
-                    checks=tuple(claims.get("floors", Floors.checks)))
+                    checks=tuple(claims.get("floors", Floors.checks)),
+                    # the optional floors (rigid-body damping, decay, DAC headroom): judged where claimed
+                    **{key: claims.get(key) for key in OPTIONAL_FLOORS.values()})
     return CheckPlan(controller, theta, claimed_model_file(model, controller.claims, controller.path),
                      float(get(from_rpm, "from_rpm", DEFAULT_RANGE_RPM[0])),
                      float(get(to_rpm, "to_rpm", DEFAULT_RANGE_RPM[1])), float(step_rpm), floors, claimed)
