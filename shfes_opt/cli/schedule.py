@@ -48,6 +48,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="result folder (default: results/schedule-FROM-TO under the working folder)")
     p.add_argument("--jobs", type=int, default=1, help="processes: 2 tunes the two chains at once (1)")
     p.add_argument("--max-iter", type=int, help="IPOPT iterations per design point (default: the spec's)")
+    p.add_argument("--require-corners", action="store_true",
+                   help="fail a schedule that falls short on a corner of the spec's box of plants (checked every "
+                        "50 rpm; default: report them)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return p
 
@@ -78,7 +81,8 @@ def _main(args) -> int:
     out = Path(args.out) if args.out else Path("results") / f"schedule-{args.lo:g}-{args.hi:g}"
     with locked_out_folder(out), single_blas_thread(), stage("tuning and verifying the schedule"):
         result = schedule(args.lo, args.hi, args.step, spec=spec, model=model, jobs=args.jobs,
-                          max_iter=args.max_iter, progress=None if args.quiet else sys.stderr)
+                          max_iter=args.max_iter, progress=None if args.quiet else sys.stderr,
+                          require_corners=args.require_corners)
         if not result.passed:
             print("\n".join(result.failure))
             return 1
@@ -87,7 +91,12 @@ def _main(args) -> int:
     print(f"shfes-schedule: {len(speeds)} design points {min(speeds):g}-{max(speeds):g} rpm tuned in "
           f"{result.wall_s:.0f} s; interpolated schedule verified every 10 rpm ({result.grid_rpm.size} speeds, fitted "
           f"and exact eddy): worst damping {worst['min_damping_ratio']:.4f}, sensitivity "
-          f"{worst['sensitivity_peak']:.3f}; wrote {out}")
+          f"{worst['sensitivity_peak']:.3f} over every plant; wrote {out}")
+    bad = result.failing_corners
+    if result.corner_verdicts:
+        print(f"shfes-schedule: {len(result.corner_verdicts)} more corners of the spec's box every "
+              f"{result.corner_step_rpm:g} rpm: " + ("all hold" if not bad else
+                                                      f"{len(bad)} fall short: {'; '.join(bad)} (report.json)"))
     return 0
 
 

@@ -41,6 +41,9 @@ def _parser() -> argparse.ArgumentParser:
                    help=f"plant description [default: the shipped {record_name(DEFAULT_MODEL)}]")
     p.add_argument("--out", metavar="DIR", help="result folder (default: results/tune-SPEED under the working folder)")
     p.add_argument("--max-iter", type=int, help="IPOPT iterations (default: the spec's)")
+    p.add_argument("--require-corners", action="store_true",
+                   help="refuse a controller that falls short on any corner of the spec's box of plants (16 "
+                        "corners of [plants] scale; default: report them in report.json and here)")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return p
 
@@ -68,7 +71,7 @@ def _main(args) -> int:
     with locked_out_folder(out), single_blas_thread():
         with stage("tuning and re-verifying the controller"):
             result = tune(spec=spec, model=model, max_iter=args.max_iter,
-                          progress=None if args.quiet else sys.stderr)
+                          progress=None if args.quiet else sys.stderr, require_corners=args.require_corners)
         if not result.passed:
             _say_not_met(result)
             return 1
@@ -89,9 +92,29 @@ def _say_not_met(result: TuneResult) -> None:
     band = result.band_rpm
     print(f"shfes-tune: solved ({res.status}, {res.iterations} iterations) but the re-verification "
           f"over {band[0]:g}-{band[1]:g} rpm failed (nothing written):")
-    for label, v in result.reverification.plants.items():
+    rv = result.reverification
+    for label, v in rv.plants.items():
         if not v.passed:
             print(f"  plant {label}:\n{v.check.table()}")
+    if rv.require_corners:
+        for label in rv.failing_corners:
+            print(f"  corner {label}:\n{rv.corners[label].check.table()}")
+
+
+def _say_corners(result: TuneResult) -> None:
+    """One line on the box's corners, and one per corner that falls short (its worst shortfall)."""
+    rv = result.reverification
+    if not rv.corners:
+        return
+    bad = rv.failing_corners
+    print(f"shfes-tune: corners of the spec's box ({len(rv.corners)}, every {rv.corner_step_rpm:g} rpm): "
+          + ("all hold" if not bad else f"{len(bad)} fall short (the claims hold on the nominal plant; "
+                                        "report.json: verification.corners)"))
+    for label in bad:
+        res = rv.corners[label].check
+        s = max(res.shortfalls, key=lambda r: abs(r.value - r.limit) / max(abs(r.limit), 1e-300))
+        print(f"  {label}: {len(res.shortfalls)} shortfalls, worst {s.quantity} {s.value:.5g} (floor {s.limit:.4g}) "
+              f"at {s.speed_rpm:g} rpm")
 
 
 def _say_done(result: TuneResult, out: Path) -> None:
@@ -104,6 +127,7 @@ def _say_done(result: TuneResult, out: Path) -> None:
           f"{result.after['min_damping_ratio']:.4f}, S " + ", ".join(f"{a} {sens[a]['abs']:.2f}"
                                                                     for a in ("theta_x", "x", "z"))
           + f"; re-verified over {band[0]:g}-{band[1]:g} rpm (fitted and exact eddy); wrote {out}")
+    _say_corners(result)
 
 
 if __name__ == "__main__":

@@ -31,6 +31,7 @@ Example (``tuning/full-speed.toml``)::
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -88,6 +89,17 @@ class PlantVariant:
         return dataclasses.replace(model, bearing=bearing, amplifier=amplifier)
 
 
+def box_corners(scale: float) -> tuple[PlantVariant, ...]:
+    """Every corner of the box ``1 +- scale`` on Kp, Ki, coil inductance and eddy lag, each factor at either end
+    independently (16 plants for a positive ``scale``; none for 0), labelled by their signs, e.g.
+    ``kp+ ki- inductance+ eddy_lag+``; the spec's weak and strong corners are two of them."""
+    if scale <= 0:
+        return ()
+    return tuple(PlantVariant(" ".join(f"{k}{'+' if s > 0 else '-'}" for k, s in zip(PLANT_FACTORS, signs)),
+                              {k: 1 + s * scale for k, s in zip(PLANT_FACTORS, signs)})
+                 for signs in itertools.product((1, -1), repeat=len(PLANT_FACTORS)))
+
+
 @dataclass(frozen=True)
 class TuningSpec:
     name: str
@@ -110,6 +122,13 @@ class TuningSpec:
     #: values stay the anchor of the log bounds), or None (then ``start``)
     start_low: Controller | None = None
     start_high: Controller | None = None
+    #: the half-width of the plants' box (``[plants] scale``), whose every corner the re-verification checks
+    plant_scale: float = 0.0
+
+    @property
+    def corners(self) -> tuple[PlantVariant, ...]:
+        """Every corner of the spec's box of plants (:func:`box_corners`), which the optimiser sees only two of."""
+        return box_corners(self.plant_scale)
 
     def with_speed(self, design_rpm: float) -> "TuningSpec":
         """The same spec about another design speed [rpm] (same relative spread)."""
@@ -248,4 +267,4 @@ def load_spec(path: str | Path, start: str | Path | None = None) -> TuningSpec:
                       goals=tuple(goals), peak_limit=peak, gain_change_weight=weight, max_iter=int(max_iter),
                       neighbour_max_iter=int(neighbour_iter),
                       provenance=tuple(record), start_low=chain_starts.get("start_low"),
-                      start_high=chain_starts.get("start_high"))
+                      start_high=chain_starts.get("start_high"), plant_scale=scale)

@@ -9,7 +9,10 @@ through the points left (``jobs=2``: the two halves in two processes; the halves
 not depend on which finishes first). The interpolated schedule (:mod:`shfes_opt.tuning.schedule`) is then checked
 every 10 rpm over the whole range for every plant of the spec with its floors, fitted and exact eddy response;
 where it falls short between two design points, a design point is added midway (warm-started from the nearer
-one) and the range checked again (at most two rounds).
+one) and the range checked again (at most two rounds). The schedule that passes is then checked on every corner
+of the spec's box of plants that the optimiser did not see (14 of the 16 corners of ``[plants] scale``), every
+:data:`CORNER_STEP_RPM`, with the same floors (every goal of the spec); a corner that falls short is reported
+(``report.json``: ``verification.corners``) and, with ``require_corners``, fails the schedule.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from typing import Callable, TextIO
 import numpy as np
 from matplotlib.figure import Figure
 
-from shfes_opt.analysis.check import CheckResult, Floors, check, speed_grid
+from shfes_opt.analysis.check import CheckResult, Floors, check, speed_grid, worst_over
 from shfes_opt.analysis.metrics import speed_metrics
 from shfes_opt.components.bearing import AXIS_NAMES
 from shfes_opt.inputs.data import SCHEDULE_SPEC
@@ -46,6 +49,11 @@ from shfes_opt.workflows.tune import NotMet
 MAX_REFINEMENTS = 2
 #: Most design points of one schedule.
 MAX_DESIGN_POINTS = 101
+#: Grid step of the corners' verification [rpm]. Assumed: coarser than the spec's plants' 10 rpm, because 14
+#: corners every 10 rpm over 2500-5000 rpm (3,514 checks, about 150 s) would add 40 % to a 6-minute run, every
+#: 50 rpm (714, about 30 s) under 10 %; the spec's own plants keep the full 10 rpm grid, where the refinement
+#: needs it. (The committed schedule holds every floor on all 16 corners every 50 rpm.)
+CORNER_STEP_RPM = 50.0
 
 
 @dataclass(frozen=True)
@@ -70,6 +78,15 @@ class ScheduleResult(Result):
     floors: Floors | None = None
     failure: tuple[str, ...] = ()
     nominal_loop: ClosedLoop | None = field(default=None, repr=False)
+    #: the corners of the spec's box not among its plants, checked every ``corner_step_rpm`` (by label)
+    corner_verdicts: dict[str, CheckResult] | None = field(default=None, repr=False)
+    corner_step_rpm: float | None = None
+    require_corners: bool = False
+
+    @property
+    def failing_corners(self) -> list[str]:
+        """The corners of the spec's box where the schedule falls short of a floor."""
+        return [label for label, v in (self.corner_verdicts or {}).items() if not v.passed]
 
     @property
     def passed(self) -> bool:
@@ -82,8 +99,8 @@ class ScheduleResult(Result):
 
     @property
     def worst(self) -> dict:
-        """The first (nominal) plant's worst values over the verification grid."""
-        return next(iter(self.verdicts.values())).worst
+        """The worst values over the verification grids of every plant checked (the spec's and the corners')."""
+        return worst_over({**self.verdicts, **(self.corner_verdicts or {})})[0]
 
     @property
     def claims(self) -> dict:
@@ -103,6 +120,7 @@ class ScheduleResult(Result):
         """``report.json``: each design point's solve, the wall time, the refinements and the verification."""
         pts = self.points
         verdicts = self.verdicts or {}
+        corners = self.corner_verdicts or {}
         return {"designs": {f"{s:g}": {"chain": self.chain_of[s], "status": pts[s].status,
                                        "returned": pts[s].returned, "iterations": pts[s].iterations,
                                        "guarded_points": pts[s].guarded_points, "wall_s": pts[s].wall_s,
@@ -111,9 +129,19 @@ class ScheduleResult(Result):
                 "wall_s": self.wall_s, "jobs": self.jobs, "refinements_rpm": list(self.refinements_rpm),
                 "verification": {"speeds": int(self.grid_rpm.size) if self.grid_rpm is not None else 0,
                                  "floors": self.floors.describe() if self.floors else None, "passed": self.passed,
-                                 "worst": {k: float(v) for k, v in self.worst.items()} if verdicts else None,
-                                 "plants": {label: {k: float(x) for k, x in v.worst.items()}
-                                            for label, v in verdicts.items()}}}
+                                 "worst": _numbers(self.worst) if verdicts else None,
+                                 "worst_plant": worst_over({**verdicts, **corners})[1] if verdicts else None,
+                                 "plants": {label: _numbers(v.worst) for label, v in verdicts.items()},
+                                 "plants_passed": {label: v.passed for label, v in verdicts.items()},
+                                 "corners": {"count": len(corners), "step_rpm": self.corner_step_rpm,
+                                             "speeds": int(speed_grid(min(self.speeds_rpm), max(self.speeds_rpm),
+                                                                      self.corner_step_rpm).size)
+                                             if corners else 0,
+                                             "required": self.require_corners, "failing": self.failing_corners,
+                                             "plants": {label: {"passed": v.passed, "shortfalls": len(v.shortfalls),
+                                                                "worst": _numbers(v.worst),
+                                                                "table": None if v.passed else v.table()}
+                                                        for label, v in corners.items()}}}}
 
     def schedule_json(self) -> dict:
         """``schedule.json``: the schedule with its structure file and the claims it was verified for."""
@@ -141,6 +169,11 @@ class ScheduleResult(Result):
         return _figures(self.grid_rpm, self.rows(), self.gains, free, idx)
 
 
+def _numbers(d: dict) -> dict:
+    """JSON has no infinity or NaN: non-finite numbers become null."""
+    return {k: (float(v) if np.isfinite(v) else None) for k, v in d.items()}
+
+
 def _read(path: str) -> bytes:
     with open(path, "rb") as fh:
         return fh.read()
@@ -149,7 +182,8 @@ def _read(path: str) -> bytes:
 @single_blas_thread()
 def schedule(from_rpm: float = 2500.0, to_rpm: float = 5000.0, step_rpm: float = 250.0, *,
              spec: TuningSpec | PathLike = SCHEDULE_SPEC, model: ModelParams | PathLike | None = None,
-             jobs: int = 1, max_iter: int | None = None, progress: TextIO | None = None) -> ScheduleResult:
+             jobs: int = 1, max_iter: int | None = None, progress: TextIO | None = None,
+             require_corners: bool = False) -> ScheduleResult:
     """Tune a gain schedule over ``from_rpm``..``to_rpm`` [rpm] with design points every ``step_rpm`` [rpm] and
     verify it every 10 rpm.
 
@@ -167,6 +201,8 @@ def schedule(from_rpm: float = 2500.0, to_rpm: float = 5000.0, step_rpm: float =
         IPOPT iterations per design point (default: the spec's).
     progress : text stream, optional
         Where a line per tuned design point is printed (None: quiet).
+    require_corners : bool
+        Fail a schedule that falls short on a corner of the spec's box (default: report it).
 
     Returns
     -------
@@ -206,9 +242,27 @@ def schedule(from_rpm: float = 2500.0, to_rpm: float = 5000.0, step_rpm: float =
         return ScheduleResult(**partial, wall_s=time.perf_counter() - t0, failure=tuple(unmet))
     floors = spec_floors(spec)
     sched, grid, plants, verdicts, refinements, failure = _verify(spec, model, base, points, done, floors, max_iter)
+    corners = None if failure else _verify_corners(spec, model, sched, floors)
+    bad = [label for label, v in (corners or {}).items() if not v.passed]
+    if require_corners and bad:
+        head = (f"shfes-schedule: the schedule falls short on {len(bad)} corners of the spec's box (every "
+                f"{CORNER_STEP_RPM:g} rpm; nothing written):")
+        failure = [head] + [f"  corner {label}:\n{corners[label].table()}" for label in bad]
     return ScheduleResult(**partial, wall_s=time.perf_counter() - t0, refinements_rpm=tuple(refinements),
                           gains=None if failure else sched, grid_rpm=grid, verdicts=verdicts, floors=floors,
-                          failure=tuple(failure), nominal_loop=plants[0][1])
+                          failure=tuple(failure), nominal_loop=plants[0][1], corner_verdicts=corners,
+                          corner_step_rpm=CORNER_STEP_RPM if corners else None, require_corners=require_corners)
+
+
+def _verify_corners(spec: TuningSpec, model: ModelParams, sched: GainSchedule, floors: Floors) -> dict:
+    """The schedule checked on every corner of the spec's box that is not one of its plants (those have the full
+    grid already), every :data:`CORNER_STEP_RPM` over the design range; by corner label."""
+    seen = [p.factors for p in spec.plants]
+    lo, hi = min(sched.design_rpm), max(sched.design_rpm)
+    grid = speed_grid(lo, hi, CORNER_STEP_RPM)
+    return {v.label: check(build_closed_loop(build_plant(v.apply(model)), spec.start), grid, floors,
+                           theta=sched.theta)
+            for v in spec.corners if v.factors not in seen}
 
 
 def _unmet_designs(designs, points: dict) -> list[str]:

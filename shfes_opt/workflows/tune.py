@@ -151,8 +151,13 @@ class TuneResult(Result):
 @single_blas_thread()
 def tune(speed_rpm: float | None = None, *, spec: TuningSpec | PathLike = DEFAULT_SPEC,
          model: ModelParams | PathLike | None = None, start: Controller | PathLike | None = None,
-         max_iter: int | None = None, progress: TextIO | None = None) -> TuneResult:
+         max_iter: int | None = None, progress: TextIO | None = None, require_corners: bool = False) -> TuneResult:
     """Tune the controller of a specification at a design speed.
+
+    The result is re-verified over the spec's band on the spec's plants and on every corner of its box of
+    plants (:func:`~shfes_opt.tuning.claims.reverify`, every goal as a floor). It passes (and saves, with claims
+    on the nominal plant) when the spec's plants hold; a corner that does not is reported in ``report.json``
+    (``verification.corners.failing``), and with ``require_corners`` the result does not pass.
 
     Parameters
     ----------
@@ -168,6 +173,8 @@ def tune(speed_rpm: float | None = None, *, spec: TuningSpec | PathLike = DEFAUL
         IPOPT iterations (default: the spec's).
     progress : text stream, optional
         Where IPOPT's iterations are printed (None: quiet).
+    require_corners : bool
+        Refuse a result that falls short on any corner of the spec's box (default: report it).
 
     Returns
     -------
@@ -198,7 +205,7 @@ def tune(speed_rpm: float | None = None, *, spec: TuningSpec | PathLike = DEFAUL
     if not result.solved:
         return result
     tuned = tuned_controller(spec, res.theta, f"spec {spec.name} at {design:g} rpm")
-    verification = reverify(spec, model, tuned)
+    verification = reverify(spec, model, tuned, require_corners=require_corners)
     result = dataclasses.replace(result, controller=tuned, reverification=verification, floors=spec_floors(spec))
     if not verification.passed:
         return result
