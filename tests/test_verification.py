@@ -198,11 +198,11 @@ def test_worst_is_over_every_plant_and_a_failing_corner_is_reported():
 @pytest.mark.slow
 def test_tune_5000_on_the_corners_of_its_box(model):
     """The committed tune-5000 controller holds on the spec's three plants with every goal as a floor, and falls
-    short on 8 of the 16 corners (damping below 0.005 at 4750 rpm where Kp and Ki both rise or fall while Ki
-    rises; rigid-body damping near 5250 rpm on two more), which the re-verification reports."""
+    short on 7 of the 16 corners (damping below 0.005 at 4750 rpm on six of the eight with Ki raised; rigid-body
+    damping 0.0098 at 5240-5250 rpm on kp- ki- inductance+ eddy_lag+), which the re-verification reports."""
     spec = load_spec(TUNING / "full-speed.toml")
     rv = reverify(spec, model, load_controller(ROOT / "results" / "tune-5000" / "controller.toml"))
     assert rv.plants_passed and rv.passed and len(rv.corners) == 16
-    assert len(rv.failing_corners) == 8
+    assert len(rv.failing_corners) == 7
     worst, where = rv.worst
     assert worst["min_damping_ratio"] < 0.005 and where["min_damping_ratio"] not in rv.plants
