@@ -95,9 +95,25 @@ class ClosedLoop:
         rows, cols = f.sparsity_out(0).get_triplet()
         return f, np.asarray(rows, int), np.asarray(cols, int)
 
+    @property
+    def n_theta(self) -> int:
+        """Length of the loop's tuning vector: the controller's, plus a parametric plant's own parameters
+        (:mod:`shfes_opt.system.parametric`)."""
+        return self.linear_function.size1_in(1)
+
+    def _theta(self, theta: np.ndarray | None) -> np.ndarray:
+        """``theta`` as floats (default: the controller's own), refused loudly when its length is not the loop's."""
+        th = self.controller.pack() if theta is None else np.asarray(theta, dtype=float)
+        if th.shape != (self.n_theta,):
+            what = "the controller's own theta" if theta is None else f"theta of shape {th.shape}"
+            raise ValueError(f"closed loop: {what} does not fit: the loop's tuning vector has {self.n_theta} "
+                             f"entries (the controller's {len(self.controller.parameter_names())}, then "
+                             f"{self.n_theta - len(self.controller.parameter_names())} plant parameters)")
+        return th
+
     def system_matrix(self, omega_rad_per_s: float, theta: np.ndarray | None = None) -> np.ndarray:
         """The closed-loop A at ``omega_rad_per_s`` [rad/s] (the ``A`` of :meth:`linearize`, cheaper)."""
-        th = self.controller.pack() if theta is None else np.asarray(theta, dtype=float)
+        th = self._theta(theta)
         f, rows, cols = self._a_function
         a = np.zeros((self.n, self.n))
         a[rows, cols] = f(omega_rad_per_s, th).nonzeros()
@@ -105,7 +121,7 @@ class ClosedLoop:
 
     def linearize(self, omega_rad_per_s: float, theta: np.ndarray | None = None) -> LinearClosedLoop:
         """Exact linearisation at ``omega_rad_per_s`` [rad/s] for tuning vector ``theta`` (default: own)."""
-        th = self.controller.pack() if theta is None else np.asarray(theta, dtype=float)
+        th = self._theta(theta)
         mats = []
         for m, (shape, rows, cols) in zip(self.linear_function(omega_rad_per_s, th), self._triplets):
             dense = np.zeros(shape)
@@ -128,10 +144,18 @@ class ClosedLoop:
 
 
 def build_closed_loop(plant: Plant, controller: Controller) -> ClosedLoop:
-    """Close the loop of ``plant`` with the structure of ``controller`` (its tuning vector symbolic)."""
+    """Close the loop of ``plant`` with the structure of ``controller`` (its tuning vector symbolic).
+
+    A parametric plant (:mod:`shfes_opt.system.parametric`), whose function takes its own parameters as an input
+    ``p`` and gives its sensor gains as an output ``sensor_gain``, has them appended to the loop's tuning vector,
+    ``theta = [controller.pack(); p]``, and the controller's T_u2v (Eq. 21) follows those gains.
+    """
     n_p, n_c = plant.layout.n, controller.n_states
-    theta = ca.SX.sym("theta", len(controller.parameter_names()))
-    ctrl = controller.unpack(theta)
+    n_ctrl = len(controller.parameter_names())
+    n_extra = plant.function.size1_in("p") if "p" in plant.function.name_in() else 0
+    theta = ca.SX.sym("theta", n_ctrl + n_extra)
+    ctrl = controller.unpack(theta[:n_ctrl] if n_extra else theta)
+    extra = {"p": theta[n_ctrl:]} if n_extra else {}
     x = ca.SX.sym("x", n_p + n_c)
     omega = ca.SX.sym("omega")
     runout, f_imb = ca.SX.sym("runout", 5), ca.SX.sym("f_imbalance", 5)
@@ -140,12 +164,13 @@ def build_closed_loop(plant: Plant, controller: Controller) -> ClosedLoop:
 
     xp, xc = x[:n_p], x[n_p:]
     # The sensor output does not depend on the command: evaluate the plant once for u, once for the rest.
-    u = plant.function(x=xp, v_cmd=ca.SX.zeros(5), runout=runout, f_imbalance=f_imb, omega=omega)["u_sensor"]
+    sensed = plant.function(x=xp, v_cmd=ca.SX.zeros(5), runout=runout, f_imbalance=f_imb, omega=omega, **extra)
+    u = sensed["u_sensor"]
     e = u + d_in - u_target
-    scale = sensor_scaling(plant.model.sensor.gains())
+    scale = 1.0 / sensed["sensor_gain"] if n_extra else sensor_scaling(plant.model.sensor.gains())
     xc_dot, v_raw = ctrl.ode(xc, scale * e, omega)
     v_cmd = clip(v_raw, np.full(5, controller.digital.dac_limit_v))
-    res = plant.function(x=xp, v_cmd=v_cmd, runout=runout, f_imbalance=f_imb, omega=omega, d_eddy=d_eddy)
+    res = plant.function(x=xp, v_cmd=v_cmd, runout=runout, f_imbalance=f_imb, omega=omega, d_eddy=d_eddy, **extra)
     xdot = ca.vertcat(res["xdot"], xc_dot)
     outs = [xdot, e, v_cmd, res["v_amp"], res["i_coil"], res["q_rotor"], res["q_bearing"]]
     # d_eddy is an input of the linearisation only (the exact-eddy verification); the nonlinear loop has none.
