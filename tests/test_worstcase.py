@@ -78,3 +78,38 @@ def test_loop_derivatives_of_a_slice_of_theta_are_those_columns_of_the_full_ones
         sub = np.zeros((4, *b[name].shape))
         np.add.at(sub, (b[name].par, b[name].rows, b[name].cols), b[name].values)
         assert np.array_equal(sub, dense[2:6]), name
+
+
+def guarded(x: np.ndarray, rpm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Row 0 grows as x0 falls (an amplitude as the loop loses margin); row 1, the guard, is met for x0 >= 0.8."""
+    return np.array([1.0 / x[0] - 2.0, 0.8 - x[0]]), np.array([[-1.0 / x[0] ** 2, 0.0], [-1.0, 0.0]])
+
+
+def test_a_guarded_row_is_searched_where_the_guard_holds_and_the_guard_row_unguarded():
+    lo, hi = np.array([0.5, 0.0]), np.array([1.5, 1.0])
+    found, _ = search(guarded, ["amplitude", "stability"], lo, hi, np.array([1.0, 0.5]), np.array([100.0]),
+                      guard=1)
+    amp, stab = found
+    assert amp.x[0] == pytest.approx(0.8, abs=1e-6)            # on the guard's boundary, not at the corner 0.5
+    assert amp.value == pytest.approx(1.0 / 0.8 - 2.0, abs=1e-5)
+    assert stab.x[0] == 0.5 and stab.value == pytest.approx(0.3)
+    (free,), _ = search(guarded, ["amplitude", "stability"], lo, hi, np.array([1.0, 0.5]), np.array([100.0]),
+                        rows=(0,))
+    assert free.x[0] == 0.5                                     # unguarded, the corner
+
+
+@pytest.mark.slow
+def test_the_worst_decay_found_is_what_the_rebuilt_plant_shows(tmp_path):
+    """The search runs on the parametric loop; its worst plant, rebuilt from the model file it writes, must show
+    the rightmost root the search saw (within the parametric loop's stated approximation, 1e-3 of |lambda|)."""
+    from shfes_opt.workflows.worstcase import worst_case
+
+    r = worst_case("results/tune-5000/controller.toml", rows=("min_decay",))
+    (row,), (plant,) = r.rows, r.verified
+    assert row.value >= row.corner_value >= row.nominal_value
+    rate = next(g.rate_per_s for g in r.spec.goals if hasattr(g, "rate_per_s"))
+    seen_re = rate * (row.value - 1.0)                  # KS >= max: the search's largest Re, from above
+    rebuilt_re = plant.report.worst["max_real_part"]
+    assert rebuilt_re == pytest.approx(seen_re, abs=1e-3 * 2 * np.pi * 1000 + 0.05 * abs(seen_re))
+    saved = r.save(tmp_path / "worst")
+    assert (saved / plant.file).is_file() and (saved / "report.json").is_file()

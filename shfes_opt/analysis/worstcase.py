@@ -86,11 +86,18 @@ class _Cache:
             self.store[key] = (np.asarray(v, float), np.asarray(g, float))
         return self.store[key]
 
-    def sweep(self, x: np.ndarray, speeds: np.ndarray, row: int) -> tuple[float, float]:
-        """The row's largest value over the speeds and its speed."""
-        vals = [self(x, s)[0][row] for s in speeds]
+    def sweep(self, x: np.ndarray, speeds: np.ndarray, row: int, guard: int | None = None) -> tuple[float, float]:
+        """The row's largest value over the speeds and its speed; with a ``guard`` row, over the speeds where
+        the guard is met (NaN, and the first speed, where it is met nowhere)."""
+        ev = [self(x, s)[0] for s in speeds]
+        vals = np.array([v[row] if guard is None or v[guard] <= 0 else -np.inf for v in ev])
+        if not np.isfinite(vals).any():
+            return float("nan"), float(speeds[0])
         k = int(np.argmax(vals))
         return float(vals[k]), float(speeds[k])
+
+    def met(self, x: np.ndarray, rpm: float, guard: int | None) -> bool:
+        return guard is None or self(x, rpm)[0][guard] <= 0
 
 
 def corner_points(grad: np.ndarray, lo: np.ndarray, hi: np.ndarray, nominal: np.ndarray,
@@ -110,8 +117,9 @@ def corner_points(grad: np.ndarray, lo: np.ndarray, hi: np.ndarray, nominal: np.
 
 
 def _local(cache: _Cache, row: int, x0: np.ndarray, rpm: float, lo: np.ndarray, hi: np.ndarray,
-           max_iter: int) -> tuple[np.ndarray, str]:
-    """Maximise one row at one speed from ``x0`` over the box (L-BFGS-B on the unit box, exact gradient)."""
+           max_iter: int, guard: int | None = None) -> tuple[np.ndarray, str]:
+    """Maximise one row at one speed from ``x0`` over the box, on the unit box with the exact gradient:
+    L-BFGS-B, or with a ``guard`` row kept met (``g_guard <= 0``) SLSQP."""
     span = np.where(hi > lo, hi - lo, 1.0)
     free = hi > lo
 
@@ -125,18 +133,25 @@ def _local(cache: _Cache, row: int, x0: np.ndarray, rpm: float, lo: np.ndarray, 
         return -float(v[row]), -(g[row][free] * span[free])
 
     u0 = (x0[free] - lo[free]) / span[free]
-    res = minimize(fun, u0, jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * int(free.sum()),
-                   options={"maxiter": max_iter})
+    bounds = [(0.0, 1.0)] * int(free.sum())
+    if guard is None:
+        res = minimize(fun, u0, jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": max_iter})
+    else:
+        con = {"type": "ineq", "fun": lambda u: -float(cache(point(u), rpm)[0][guard]),
+               "jac": lambda u: -(cache(point(u), rpm)[1][guard][free] * span[free])}
+        res = minimize(fun, u0, jac=True, method="SLSQP", bounds=bounds, constraints=[con],
+                       options={"maxiter": max_iter})
     x = point(res.x)
-    # L-BFGS-B may end on a point no better than its start (a corner already at a local maximum)
-    if cache(x, rpm)[0][row] < cache(x0, rpm)[0][row]:
+    # the optimiser may end on a point no better than its start (a corner already at a local maximum), or,
+    # with a guard, outside it (SLSQP's iterates need not be feasible)
+    if cache(x, rpm)[0][row] < cache(x0, rpm)[0][row] or not cache.met(x, rpm, guard):
         x = x0.copy()
     return x, str(res.message)
 
 
 def search(evaluate: Evaluator, names: tuple[str, ...] | list[str], lo: np.ndarray, hi: np.ndarray,
            nominal: np.ndarray, speeds_rpm: np.ndarray, *, screen_keys: int = SCREEN_KEYS,
-           max_iter: int = LOCAL_ITERATIONS, rows: tuple[int, ...] | None = None,
+           max_iter: int = LOCAL_ITERATIONS, rows: tuple[int, ...] | None = None, guard: int | None = None,
            progress: Callable[[str], None] | None = None) -> tuple[list[RowWorst], int]:
     """The worst plant found for each row (module docstring), and the number of evaluations made.
 
@@ -152,26 +167,34 @@ def search(evaluate: Evaluator, names: tuple[str, ...] | list[str], lo: np.ndarr
         The grid of speeds the worst speed is sought on [rpm].
     rows
         The rows to search (default: all).
+    guard
+        A row every other row is searched subject to (``g_guard <= 0``): the decay rate, so that the
+        sensitivity and amplitude rows are searched over plants the loop keeps stable (on an unstable loop they
+        have no meaning, and a search for them runs to a pole on the imaginary axis). The guard row itself is
+        searched unguarded; a row whose every corner breaks the guard keeps the nominal plant.
     """
     lo, hi, nominal = (np.asarray(a, float) for a in (lo, hi, nominal))
     speeds = np.asarray(speeds_rpm, float)
     cache = _Cache(evaluate)
     out = []
     for r in (range(len(names)) if rows is None else rows):
-        v0, s0 = cache.sweep(nominal, speeds, r)
+        g = None if r == guard else guard
+        v0, s0 = cache.sweep(nominal, speeds, r, g)
         corners, ranked = corner_points(cache(nominal, s0)[1][r], lo, hi, nominal, screen_keys)
-        vals = [cache(c, s0)[0][r] for c in corners]
-        cx = corners[int(np.argmax(vals))]
-        cv, cs = cache.sweep(cx, speeds, r)
+        vals = [cache(c, s0)[0][r] if cache.met(c, s0, g) else -np.inf for c in corners]
+        cx = corners[int(np.argmax(vals))] if np.isfinite(vals).any() else nominal
+        cv, cs = cache.sweep(cx, speeds, r, g)
         x, s, message = cx, cs, ""
         for _ in range(2):                       # the optimum's worst speed may move: once more from there
-            x, message = _local(cache, r, x, s, lo, hi, max_iter)
-            v, s_new = cache.sweep(x, speeds, r)
+            x, message = _local(cache, r, x, s, lo, hi, max_iter, g)
+            v, s_new = cache.sweep(x, speeds, r, g)
             if s_new == s:
                 break
             s = s_new
-        v, s = cache.sweep(x, speeds, r)
-        best = max(((v0, "nominal", nominal, s0), (cv, "corner", cx, cs), (v, "local", x, s)), key=lambda t: t[0])
+        v, s = cache.sweep(x, speeds, r, g)
+        stages = [t for t in ((v0, "nominal", nominal, s0), (cv, "corner", cx, cs), (v, "local", x, s))
+                  if np.isfinite(t[0])]
+        best = max(stages, key=lambda t: t[0]) if stages else (float("nan"), "nominal", nominal, s0)
         out.append(RowWorst(name=names[r], x=best[2].copy(), speed_rpm=best[3], value=best[0], stage=best[1],
                             nominal_value=v0, nominal_speed_rpm=s0, corner_value=cv, corner_x=cx.copy(),
                             corner_speed_rpm=cs, ranked=ranked, local_message=message))

@@ -1,0 +1,100 @@
+"""``shfes-worst``: the worst plant of the uncertainty box for a controller or gain schedule, goal by goal.
+
+For each goal row of the spec (the damping and rigid-body floors, the decay rate, each axis group's sensitivity
+peak, each group's amplifier voltage, current and DAC amplitude) searches the uncertainty file's box: the nominal
+plant over the claimed range every 100 rpm, the corners of the four most influential parameters at its worst
+speed, then a local NLP (L-BFGS-B) with exact derivatives with respect to the uncertain parameters. A local
+search gives a LOWER BOUND on the worst case: a worse plant may exist that it did not reach.
+
+Each worst plant found is written as ``worst/<row>.toml`` (``shfes-check FILE --claimed --model`` takes it),
+rebuilt from that file and checked over the whole claimed range every 10 rpm with the claimed floors (fitted and
+exact eddy). Writes ``report.json``, ``worst.csv``, ``worst.png``, the uncertainty file and the model files.
+Exit status: 0 every row's worst found meets its goal and every worst plant passes the check, 1 not (the folder
+is written), 2 bad input (one line), 3 the model could not be evaluated.
+
+The command is a shell over :func:`shfes_opt.workflows.worstcase.worst_case`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+from shfes_opt.cli import (
+    Parser,
+    UsageError,
+    check_grid,
+    check_input_file,
+    check_speed,
+    run,
+    stage,
+)
+from shfes_opt.inputs.data import record_name
+from shfes_opt.inputs.model import load_model
+from shfes_opt.inputs.uncertainty import load_uncertainty
+from shfes_opt.output.files import locked_out_folder, write_folder
+from shfes_opt.workflows.common import rated_rpm
+from shfes_opt.workflows.robust import DEFAULT_UNCERTAINTY, plan_draws
+from shfes_opt.workflows.worstcase import worst_case
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = Parser(prog="shfes-worst", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("file", metavar="FILE", help="controller file (TOML) or gain schedule (schedule.json)")
+    p.add_argument("--uncertainty", default=str(DEFAULT_UNCERTAINTY),
+                   help=f"uncertainty file (default: the shipped {record_name(DEFAULT_UNCERTAINTY)})")
+    p.add_argument("--spec", help="tuning spec whose goals are searched (default: tuning/full-speed.toml for a "
+                                  "controller, tuning/schedule.toml for a schedule)")
+    p.add_argument("--from", dest="from_rpm", type=float, help="lowest speed [rpm] (default: the claims')")
+    p.add_argument("--to", dest="to_rpm", type=float, help="highest speed [rpm] (default: the claims')")
+    p.add_argument("--out", metavar="DIR", required=True, help="result folder")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run ``shfes-worst``: 0 every worst plant found meets every goal, 1 not, 2 bad input, 3 evaluation failure."""
+    args = _parser().parse_args(argv)
+    return run("shfes-worst", lambda: _main(args))
+
+
+def _main(args) -> int:
+    for flag, v in (("--from", args.from_rpm), ("--to", args.to_rpm)):
+        if v is not None and not math.isfinite(v):
+            raise UsageError(f"{flag} = {v!r}: must be a finite number")
+    check_input_file(args.file)
+    check_input_file(args.uncertainty)
+    if args.spec is not None:
+        check_input_file(args.spec)
+    unc = load_uncertainty(args.uncertainty)
+    model = load_model(unc.model_path())
+    plan, _ = plan_draws(args.file, unc, args.from_rpm, args.to_rpm, 10.0)
+    if not 0 <= plan.from_rpm <= plan.to_rpm:
+        raise UsageError(f"{args.file}: range {plan.from_rpm:g}..{plan.to_rpm:g} rpm: need 0 <= from <= to")
+    check_speed("--to" if args.to_rpm is not None else f"{args.file}: claims.to_rpm", plan.to_rpm, rated_rpm(model))
+    check_grid(f"{args.file}: range", plan.from_rpm, plan.to_rpm, 10.0)
+    with locked_out_folder(args.out) as out, stage(f"searching {args.uncertainty} for the worst plants"):
+        r = worst_case(args.file, args.uncertainty, args.spec, from_rpm=args.from_rpm, to_rpm=args.to_rpm,
+                       progress=not args.quiet)
+        write_folder(out, r.files())
+    failing = [row for row in r.rows if row.value > 0]
+    print(f"shfes-worst: {len(r.rows)} goal rows of {record_name(r.spec.path)} searched over "
+          f"{record_name(r.uncertainty.path)} ({len(r.uncertainty.keys)} parameters), {r.plan.from_rpm:g}.."
+          f"{r.plan.to_rpm:g} rpm; {r.evaluations} evaluations in {r.search_s:.1f} s; "
+          f"{len(r.rows) - len(failing)} rows met at the worst plant found (a lower bound on the worst case); "
+          f"{sum(1 for v in r.verified if v.passed)} of {len(r.verified)} worst plants pass the check; "
+          f"{r.wall_s:.1f} s; wrote {out}")
+    for row in r.rows:
+        print(f"  {row.name:22s} nominal {row.nominal_value:+9.4f}  corner {row.corner_value:+9.4f}  worst "
+              f"{row.value:+9.4f} at {row.speed_rpm:g} rpm ({row.stage})")
+    for v in r.verified:
+        if not v.passed:
+            why = v.refused or v.report.table().splitlines()[-1]
+            print(f"{v.file} ({', '.join(v.rows)}) fails: {why}: shfes-check {args.file} --claimed --model "
+                  f"{out / v.file}")
+    return 0 if r.passed else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
