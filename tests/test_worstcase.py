@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 from shfes_opt.analysis.worstcase import corner_points, search
+from shfes_opt.cli.worst import main
 from shfes_opt.tuning.derivatives import NEEDED, LoopDerivatives
+from shfes_opt.workflows.worstcase import worst_case
 
 M_KG, K0, C0, FLOOR = 10.0, 4.0e4, 60.0, 0.05
 
@@ -102,8 +104,6 @@ def test_a_guarded_row_is_searched_where_the_guard_holds_and_the_guard_row_ungua
 def test_the_worst_decay_found_is_what_the_rebuilt_plant_shows(tmp_path):
     """The search runs on the parametric loop; its worst plant, rebuilt from the model file it writes, must show
     the rightmost root the search saw (within the parametric loop's stated approximation, 1e-3 of |lambda|)."""
-    from shfes_opt.workflows.worstcase import worst_case
-
     r = worst_case("results/tune-5000/controller.toml", rows=("min_decay",))
     (row,), (plant,) = r.rows, r.verified
     assert row.value >= row.corner_value >= row.nominal_value
@@ -113,3 +113,16 @@ def test_the_worst_decay_found_is_what_the_rebuilt_plant_shows(tmp_path):
     assert rebuilt_re == pytest.approx(seen_re, abs=1e-3 * 2 * np.pi * 1000 + 0.05 * abs(seen_re))
     saved = r.save(tmp_path / "worst")
     assert (saved / plant.file).is_file() and (saved / "report.json").is_file()
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["nope.toml"], "nope.toml: cannot be read"),
+    (["results/tune-5000/controller.toml", "--uncertainty", "models/shfes-100kwh.toml"], "uncertainty"),
+    (["results/tune-5000/controller.toml", "--to", "9999"], "--to = 9999"),
+])
+def test_shfes_worst_bad_input_is_one_line_exit_2_and_writes_nothing(argv, says, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main([*argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert says in err and "\n" not in err and "Traceback" not in err
+    assert not out.exists()

@@ -181,7 +181,8 @@ def _default_spec(target: Controller | GainSchedule | PathLike) -> PathLike:
 
 
 @single_blas_thread()
-def worst_case(target: Controller | GainSchedule | PathLike, uncertainty: PathLike = DEFAULT_UNCERTAINTY,
+def worst_case(target: Controller | GainSchedule | PathLike,
+               uncertainty: Uncertainty | PathLike = DEFAULT_UNCERTAINTY,
                spec: TuningSpec | PathLike | None = None, *, from_rpm: float | None = None,
                to_rpm: float | None = None, step_rpm: float = 10.0, search_step_rpm: float = SEARCH_STEP_RPM,
                claimed: bool = True, screen_keys: int = SCREEN_KEYS, max_iter: int = LOCAL_ITERATIONS,
@@ -192,7 +193,7 @@ def worst_case(target: Controller | GainSchedule | PathLike, uncertainty: PathLi
     ----------
     target : Controller, GainSchedule or path
         A controller, a schedule, a controller file (TOML) or a ``schedule.json``.
-    uncertainty : path
+    uncertainty : Uncertainty or path
         The uncertainty file (default: the shipped ``tuning/uncertainty.toml``); its base model is the plant varied.
     spec : TuningSpec or path, optional
         Whose goals are searched (default: ``tuning/full-speed.toml`` for a controller, ``tuning/schedule.toml``
@@ -209,7 +210,7 @@ def worst_case(target: Controller | GainSchedule | PathLike, uncertainty: PathLi
         One line per row on stderr.
     """
     t0 = time.perf_counter()
-    unc = load_uncertainty(str(uncertainty))
+    unc = uncertainty if isinstance(uncertainty, Uncertainty) else load_uncertainty(str(uncertainty))
     model_text = read_input_file(unc.model_path()).decode("utf-8")
     ref = str(target) if not isinstance(target, (Controller, GainSchedule)) else target
     plan, claimed = plan_draws(ref, unc, from_rpm, to_rpm, step_rpm, claimed=claimed)
