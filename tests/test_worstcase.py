@@ -5,9 +5,19 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from shfes_opt.analysis.worstcase import corner_points, search
+from shfes_opt.analysis.metrics import modal_form_of
+from shfes_opt.analysis.worstcase import (
+    LoopRows,
+    corner_points,
+    search,
+    weighted_eigen_derivatives,
+)
 from shfes_opt.cli.worst import main
+from shfes_opt.inputs.data import DEFAULT_SPEC
 from shfes_opt.tuning.derivatives import NEEDED, LoopDerivatives
+from shfes_opt.tuning.goals import CaseEval
+from shfes_opt.tuning.spec import load_spec
+from shfes_opt.units import RPM
 from shfes_opt.workflows.worstcase import worst_case
 
 M_KG, K0, C0, FLOOR = 10.0, 4.0e4, 60.0, 0.05
@@ -126,3 +136,32 @@ def test_shfes_worst_bad_input_is_one_line_exit_2_and_writes_nothing(argv, says,
     err = capsys.readouterr().err.strip()
     assert says in err and "\n" not in err and "Traceback" not in err
     assert not out.exists()
+
+
+class _Plain:
+    """A closed loop as LoopRows' loop, with the controller's own parameters as the searched x."""
+
+    n_controller_theta = 0
+
+    def __init__(self, cl):
+        self.cl = cl
+
+    def theta(self, theta_c, x):
+        return np.asarray(x, float)
+
+
+def test_eigen_derivatives_of_the_weighted_poles_alone_give_the_full_gradient(cl_mimo):
+    goals = load_spec(DEFAULT_SPEC).goals
+    th = cl_mimo.controller.pack()
+    full = LoopRows(_Plain(cl_mimo), lambda rpm: None, goals, selective=False)
+    fast = LoopRows(_Plain(cl_mimo), lambda rpm: None, goals)
+    for rpm in (0.0, 5000.0):
+        (v0, g0), (v1, g1) = full(th, rpm), fast(th, rpm)
+        assert np.array_equal(v0, v1)
+        scale = np.abs(g0).max(axis=1, keepdims=True) + 1e-300
+        assert np.abs(g1 - g0).max() / scale.max() < 1e-12
+        assert np.all(np.abs(g1 - g0) <= 1e-10 * scale)
+        lin = cl_mimo.linearize(rpm * RPM, th)
+        ev = CaseEval("t", rpm, cl_mimo, lin, modal_form_of(cl_mimo, lin), fast.deriv(rpm * RPM, th), th.size)
+        formed = [np.abs(d).sum(axis=1) > 0 for d in weighted_eigen_derivatives(ev, goals)]
+        assert 0 < sum(f.sum() for f in formed) < sum(f.size for f in formed) / 4     # a few poles, not all

@@ -33,9 +33,22 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import minimize
 
-from shfes_opt.analysis.metrics import modal_form_of
-from shfes_opt.tuning.derivatives import LoopDerivatives
-from shfes_opt.tuning.goals import CaseEval, Goal, MaxSensitivity
+from shfes_opt.analysis.metrics import (
+    RIGID_BODY_SHARE,
+    modal_form_of,
+    physical_pole_sets,
+    rotor_shares,
+)
+from shfes_opt.numerics.poles import damping_ratios, oscillatory
+from shfes_opt.tuning.derivatives import LoopDerivatives, eigen_vectors
+from shfes_opt.tuning.goals import (
+    AmplifierHeadroom,
+    CaseEval,
+    Goal,
+    MaxSensitivity,
+    MinDamping,
+    MinDecay,
+)
 from shfes_opt.units import RPM
 
 Evaluator = Callable[[np.ndarray, float], tuple[np.ndarray, np.ndarray]]
@@ -45,6 +58,11 @@ Evaluator = Callable[[np.ndarray, float], tuple[np.ndarray, np.ndarray]]
 SCREEN_KEYS = 4
 #: L-BFGS-B iterations of one local search (each one evaluation or a few at one speed).
 LOCAL_ITERATIONS = 25
+#: A pole's eigenvalue derivative is formed only where its weight in a goal's Kreisselmeier-Steinhauser maximum,
+#: ``exp(rho (v - v_max))``, is at least ``exp(-KS_CUT)`` (e^-36 = 2e-16: below double precision's resolution of
+#: the sum); the others' weights vanish in the gradient, and the contraction of every pole in 26 parameters was
+#: 70 % of an evaluation.
+KS_CUT = 36.0
 
 
 @dataclass(frozen=True)
@@ -214,7 +232,9 @@ class LoopRows:
     ``KS peak / peak limit - 1`` (the tuner subtracts its epigraph variable instead).
     """
 
-    def __init__(self, loop, theta_of_rpm: Callable[[float], np.ndarray], goals: tuple[Goal, ...]):
+    def __init__(self, loop, theta_of_rpm: Callable[[float], np.ndarray], goals: tuple[Goal, ...],
+                 selective: bool = True):
+        self.selective = selective
         self.loop = loop
         self.theta_of_rpm = theta_of_rpm
         self.goals = goals
@@ -227,6 +247,8 @@ class LoopRows:
         lin = self.loop.cl.linearize(omega, th)
         ev = CaseEval(f"x @ {rpm:g} rpm", rpm, self.loop.cl, lin, modal_form_of(self.loop.cl, lin),
                       self.deriv(omega, th), self.deriv.n_theta)
+        if self.selective:
+            ev._dlam = weighted_eigen_derivatives(ev, self.goals)
         vals, grads = [], []
         for goal in self.goals:
             v, g = goal.evaluate(ev)
@@ -235,3 +257,54 @@ class LoopRows:
             vals.append(v)
             grads.append(g)
         return np.concatenate(vals), np.vstack(grads)
+
+
+#: Goals whose gradients use no eigenvalue derivative (frequency-response derivatives only).
+WITHOUT_POLE_DERIVATIVES = (MaxSensitivity, AmplifierHeadroom)
+
+
+def weighted_eigen_derivatives(ev: CaseEval, goals: tuple[Goal, ...]) -> list[np.ndarray]:
+    """``d lambda / d theta`` per block of ``ev.form`` (as :func:`~shfes_opt.tuning.derivatives.
+    eigen_derivatives`), formed only for the poles that carry weight in the goals' smooth maxima (:data:`KS_CUT`),
+    zero for the rest: the damping and decay goals' leading poles and the rigid-body floor's. With a goal of
+    another kind than these and :data:`WITHOUT_POLE_DERIVATIVES`, every pole's."""
+    form, d_a = ev.form, ev.d["A"]
+    if any(not isinstance(g, (MinDamping, MinDecay) + WITHOUT_POLE_DERIVATIVES) for g in goals):
+        masks = [np.ones(blk.lam.size, bool) for blk in form.blocks]
+    else:
+        masks = [np.zeros(blk.lam.size, bool) for blk in form.blocks]
+        kept = physical_pole_sets(form)
+        for g in goals:
+            if isinstance(g, MinDamping):
+                sel = [k & (np.abs(b.lam) <= 2 * np.pi * g.f_max_hz) & (np.abs(b.lam) > 0) & oscillatory(b.lam)
+                       for b, k in zip(form.blocks, kept)]
+                rigid = [m.copy() for m in sel]
+                shares = rotor_shares(ev.cl, form, sel)
+                start = 0
+                for r in rigid:
+                    n = int(r.sum())
+                    r[r] = shares[start:start + n] > RIGID_BODY_SHARE
+                    start += n
+                for pick, floor in ((sel, g.floor), (rigid, g.rigid_floor)):   # each KS in its own normalisation
+                    _lead(masks, [(floor - damping_ratios(b.lam)) / floor for b in form.blocks], pick, g.rho)
+            elif isinstance(g, MinDecay):
+                values = [(g.rate_per_s + b.lam.real) / g.rate_per_s for b in form.blocks]
+                _lead(masks, values, [k & oscillatory(b.lam) for b, k in zip(form.blocks, kept)], g.rho)
+    out = []
+    for blk, m in zip(form.blocks, masks):
+        dl = np.zeros((blk.lam.size, d_a.to_par.shape[0]), complex)
+        if m.any():
+            right, left = eigen_vectors(blk)
+            dl[m] = d_a.contract(left[m], right[:, m])
+        out.append(dl)
+    return out
+
+
+def _lead(masks: list[np.ndarray], values: list[np.ndarray], pick: list[np.ndarray], rho: float) -> None:
+    """Mark in ``masks`` the picked poles whose value is within ``KS_CUT / rho`` of the picked maximum."""
+    picked = [v[p] for v, p in zip(values, pick) if p.any()]
+    if not picked:
+        return
+    top = max(float(v.max()) for v in picked)
+    for m, v, p in zip(masks, values, pick):
+        m |= p & (v >= top - KS_CUT / rho)
