@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.optimize import brentq
 
 from shfes_opt.analysis.metrics import modal_form_of
 from shfes_opt.analysis.worstcase import (
     LoopRows,
     corner_points,
+    largest_scale,
     search,
     weighted_eigen_derivatives,
 )
@@ -165,3 +167,21 @@ def test_eigen_derivatives_of_the_weighted_poles_alone_give_the_full_gradient(cl
         ev = CaseEval("t", rpm, cl_mimo, lin, modal_form_of(cl_mimo, lin), fast.deriv(rpm * RPM, th), th.size)
         formed = [np.abs(d).sum(axis=1) > 0 for d in weighted_eigen_derivatives(ev, goals)]
         assert 0 < sum(f.sum() for f in formed) < sum(f.size for f in formed) / 4     # a few poles, not all
+
+
+def test_the_largest_box_found_by_bisection_is_the_closed_form_one():
+    """The oscillator's damping floor 0.025 holds over the box scaled by s about the nominal point while
+    C0 (1 - 0.3 s) / (2 sqrt(K0 (1 + 0.2 s) 2 M)) >= 0.025 (the worst corner at the top speed): a root in s."""
+    floor = 0.025
+
+    def row(x, rpm):
+        v, g = oscillator(x, rpm)                 # (FLOOR - zeta)/FLOOR -> (floor - zeta)/floor
+        zeta = FLOOR * (1.0 - v[0])
+        return np.array([(floor - zeta) / floor]), g * FLOOR / floor
+    lo, hi = np.array([0.8, 0.7, 0.9]), np.array([1.2, 1.3, 1.1])
+    exact = brentq(lambda s: C0 * (1 - 0.3 * s) / (2 * np.sqrt(K0 * (1 + 0.2 * s) * 2 * M_KG)) - floor, 0.0, 1.0)
+    trials = largest_scale(row, ["damping"], 0, lo, hi, np.ones(3), np.array([2500.0, 5000.0]), steps=12)
+    assert not trials[0]["met"] and trials[0]["scale"] == 1.0
+    held = max(t["scale"] for t in trials if t["met"])
+    failed = min(t["scale"] for t in trials if not t["met"])
+    assert held <= exact <= failed and failed - held <= 2.0 ** -12

@@ -308,3 +308,29 @@ def _lead(masks: list[np.ndarray], values: list[np.ndarray], pick: list[np.ndarr
     top = max(float(v.max()) for v in picked)
     for m, v, p in zip(masks, values, pick):
         m |= p & (v >= top - KS_CUT / rho)
+
+
+def largest_scale(evaluate: Evaluator, names: tuple[str, ...] | list[str], row: int, lo: np.ndarray, hi: np.ndarray,
+                  nominal: np.ndarray, speeds_rpm: np.ndarray, *, steps: int = 6, guard: int | None = None,
+                  **options) -> list[dict]:
+    """The largest scaling ``s`` in [0, 1] of the box about ``nominal`` (``nominal + s (lo - nominal)`` to
+    ``nominal + s (hi - nominal)``) over which :func:`search` finds no plant violating ``row``: the whole box,
+    then ``steps`` bisections. One record per trial (``scale``, ``met``, and the :class:`RowWorst`).
+
+    Since the search's values are lower bounds on the worst case, the scale found is an upper bound on the
+    largest box the row holds over."""
+    lo, hi, nominal = (np.asarray(a, float) for a in (lo, hi, nominal))
+    out: list[dict] = []
+
+    def trial(scale: float) -> bool:
+        (w,), _ = search(evaluate, names, nominal + scale * (lo - nominal), nominal + scale * (hi - nominal),
+                         nominal, speeds_rpm, rows=(row,), guard=None if row == guard else guard, **options)
+        out.append({"scale": scale, "met": bool(w.value <= 0), "worst": w})
+        return w.value <= 0
+    if trial(1.0):
+        return out
+    a, b = 0.0, 1.0
+    for _ in range(int(steps)):
+        m = 0.5 * (a + b)
+        a, b = (m, b) if trial(m) else (a, m)
+    return out

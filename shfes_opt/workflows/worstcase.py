@@ -31,6 +31,7 @@ from shfes_opt.analysis.worstcase import (
     SCREEN_KEYS,
     LoopRows,
     RowWorst,
+    largest_scale,
     search,
 )
 from shfes_opt.control.controller import Controller
@@ -180,6 +181,46 @@ def _default_spec(target: Controller | GainSchedule | PathLike) -> PathLike:
     return SCHEDULE_SPEC if schedule else DEFAULT_SPEC
 
 
+def _prepare(target, uncertainty, spec, from_rpm, to_rpm, step_rpm, search_step_rpm, claimed):
+    """The box, the check plan, the spec, the rows' evaluator on the parametric loop and the search's speeds."""
+    unc = uncertainty if isinstance(uncertainty, Uncertainty) else load_uncertainty(str(uncertainty))
+    ref = str(target) if not isinstance(target, (Controller, GainSchedule)) else target
+    plan, _ = plan_draws(ref, unc, from_rpm, to_rpm, step_rpm, claimed=claimed)
+    tspec = spec if isinstance(spec, TuningSpec) else load_spec(spec if spec is not None else _default_spec(target))
+    controller = plan.controller
+    own = controller.pack()
+    theta_of_rpm = plan.theta if plan.theta is not None else (lambda rpm: own)
+    loop = build_parametric_loop(load_model(unc.model_path()), unc, controller)
+    return (unc, plan, tspec, LoopRows(loop, theta_of_rpm, tspec.goals),
+            speed_grid(plan.from_rpm, plan.to_rpm, search_step_rpm))
+
+
+def _row_indices(rows, names) -> tuple[int, ...]:
+    unknown = [r for r in rows if r not in names]
+    if unknown:
+        raise ValueError(f"rows {unknown}: the spec's goal rows are {list(names)}")
+    return tuple(names.index(r) for r in rows)
+
+
+@single_blas_thread()
+def largest_box(target: Controller | GainSchedule | PathLike, row: str = GUARD_ROW,
+                uncertainty: Uncertainty | PathLike = DEFAULT_UNCERTAINTY, spec: TuningSpec | PathLike | None = None,
+                *, steps: int = 6, from_rpm: float | None = None, to_rpm: float | None = None,
+                claimed: bool = True) -> list[dict[str, Any]]:
+    """The largest scaling of the box about its nominal point over which the search finds no plant violating
+    ``row`` (:func:`~shfes_opt.analysis.worstcase.largest_scale`: the whole box, then ``steps`` bisections; an
+    upper bound on the largest box the goal holds over, the search's values being lower bounds). One record per
+    trial: ``scale``, ``met``, the row's worst value found, its speed [rpm], stage and point."""
+    unc, _, _, evaluator, speeds = _prepare(target, uncertainty, spec, from_rpm, to_rpm, 10.0, SEARCH_STEP_RPM,
+                                            claimed)
+    names = evaluator.names
+    (r,) = _row_indices((row,), names)
+    guard = names.index(GUARD_ROW) if GUARD_ROW in names else None
+    trials = largest_scale(evaluator, names, r, unc.lo, unc.hi, unc.nominal(), speeds, steps=steps, guard=guard)
+    return [{"scale": t["scale"], "met": t["met"], "value": t["worst"].value, "speed_rpm": t["worst"].speed_rpm,
+             "stage": t["worst"].stage, "x": {k: float(v) for k, v in zip(unc.keys, t["worst"].x)}} for t in trials]
+
+
 @single_blas_thread()
 def worst_case(target: Controller | GainSchedule | PathLike,
                uncertainty: Uncertainty | PathLike = DEFAULT_UNCERTAINTY,
@@ -210,25 +251,11 @@ def worst_case(target: Controller | GainSchedule | PathLike,
         One line per row on stderr.
     """
     t0 = time.perf_counter()
-    unc = uncertainty if isinstance(uncertainty, Uncertainty) else load_uncertainty(str(uncertainty))
+    unc, plan, tspec, evaluator, speeds = _prepare(target, uncertainty, spec, from_rpm, to_rpm, step_rpm,
+                                                  search_step_rpm, claimed)
     model_text = read_input_file(unc.model_path()).decode("utf-8")
-    ref = str(target) if not isinstance(target, (Controller, GainSchedule)) else target
-    plan, claimed = plan_draws(ref, unc, from_rpm, to_rpm, step_rpm, claimed=claimed)
-    tspec = spec if isinstance(spec, TuningSpec) else load_spec(spec if spec is not None else _default_spec(target))
-    model = load_model(unc.model_path())
-    controller = plan.controller
-    own = controller.pack()
-    theta_of_rpm = plan.theta if plan.theta is not None else (lambda rpm: own)
-    loop = build_parametric_loop(model, unc, controller)
-    evaluator = LoopRows(loop, theta_of_rpm, tspec.goals)
-    names = evaluator.names
-    chosen = None
-    if rows is not None:
-        unknown = [r for r in rows if r not in names]
-        if unknown:
-            raise ValueError(f"rows {unknown}: the spec's goal rows are {list(names)}")
-        chosen = tuple(names.index(r) for r in rows)
-    speeds = speed_grid(plan.from_rpm, plan.to_rpm, search_step_rpm)
+    controller, names = plan.controller, evaluator.names
+    chosen = None if rows is None else _row_indices(rows, names)
     say = (lambda line: print(f"shfes-worst: {line}", file=sys.stderr)) if progress else None
     guard = names.index(GUARD_ROW) if GUARD_ROW in names else None
     found, n_eval = search(evaluator, names, unc.lo, unc.hi, unc.nominal(), speeds, screen_keys=screen_keys,
@@ -257,4 +284,4 @@ def worst_case(target: Controller | GainSchedule | PathLike,
         search_s=t_search, wall_s=time.perf_counter() - t0)
 
 
-__all__ = ["SEARCH_STEP_RPM", "Verified", "WorstCaseResult", "worst_case"]
+__all__ = ["GUARD_ROW", "SEARCH_STEP_RPM", "Verified", "WorstCaseResult", "largest_box", "worst_case"]
