@@ -1,0 +1,151 @@
+"""Robust tuning at a design speed (issue 17, item 3): tune on a set of plants, search the uncertainty box for
+the worst plant of every goal, add every plant that violates a goal to the set, and tune again, until the worst
+plants found meet every goal or the rounds run out.
+
+The set starts as the spec's own plants (the nominal one and its ``plants.scale`` corners). Each round is one
+:func:`~shfes_opt.workflows.tune.tune` of the spec with the plants added so far (a plant of the box enters the
+NLP as a model file drawn by :meth:`~shfes_opt.inputs.uncertainty.Uncertainty.apply`: rebuilt, not the
+parametric loop's approximation), from the spec's own start (the bounds stay the spec's), and one
+:func:`~shfes_opt.workflows.worstcase.worst_case` search of the tuned controller over the design band. The
+search gives lower bounds on the worst case: a round whose worst plants found all meet their goals is *robust as
+far as the search sees*, not certified; the Monte Carlo (``shfes-robust``) is the certificate.
+
+Where the rounds run out first, the result says which goal, which plant and which speed stopped it, and with what
+value: never a loosened floor.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, TextIO
+
+import numpy as np
+
+from shfes_opt.inputs.data import DEFAULT_SPEC
+from shfes_opt.inputs.model import ModelParams, load_model
+from shfes_opt.inputs.uncertainty import Uncertainty, load_uncertainty
+from shfes_opt.numerics.parallel import single_blas_thread
+from shfes_opt.tuning.spec import TuningSpec, load_spec
+from shfes_opt.workflows.common import PathLike, require_speed
+from shfes_opt.workflows.robust import DEFAULT_UNCERTAINTY
+from shfes_opt.workflows.tune import TuneResult, tune
+from shfes_opt.workflows.worstcase import WorstCaseResult, worst_case
+
+#: Rounds of tune-and-search (each adds the violating plants its search found).
+ROUNDS = 3
+
+
+@dataclass(frozen=True)
+class DrawnPlant:
+    """A plant of the uncertainty box as a design plant of the NLP (the interface of
+    :class:`~shfes_opt.tuning.spec.PlantVariant`): ``factors`` the point's factors and offsets by key."""
+
+    label: str
+    uncertainty: Uncertainty = field(repr=False)
+    x: tuple[float, ...]
+
+    @property
+    def factors(self) -> dict[str, float]:
+        return dict(zip(self.uncertainty.keys, self.x))
+
+    def apply(self, model: ModelParams) -> ModelParams:
+        if model.sha256 != load_model(self.uncertainty.model_path()).sha256:
+            raise ValueError(f"{self.label}: drawn from {self.uncertainty.model}, not from {model.path}")
+        return self.uncertainty.apply(self.uncertainty.model_path(), np.asarray(self.x), self.label)
+
+
+@dataclass(frozen=True)
+class Round:
+    """One round: the plants it tuned on, its tune and its search (None where the tune did not pass)."""
+
+    plants: tuple[str, ...]
+    tune: TuneResult = field(repr=False)
+    search: WorstCaseResult | None = field(default=None, repr=False)
+
+    @property
+    def violations(self) -> list[tuple[str, float, float, tuple[float, ...]]]:
+        """(row, value, speed [rpm], point) of every row whose worst plant found violates its goal."""
+        if self.search is None:
+            return []
+        return [(r.name, r.value, r.speed_rpm, tuple(float(v) for v in r.x)) for r in self.search.rows
+                if r.value > 0]
+
+    def to_dict(self) -> dict[str, Any]:
+        t = self.tune
+        return {"plants": list(self.plants), "tune_status": t.status, "tune_iterations": t.iterations,
+                "tune_passed": t.passed, "constraints_not_met": len(t.failing),
+                "search": self.search.summary()["rows"] if self.search is not None else None,
+                "violations": [{"row": n, "value": v, "speed_rpm": s} for n, v, s, _ in self.violations]}
+
+
+@dataclass(frozen=True)
+class RobustTuneResult:
+    """The rounds, and the last passing tune (``result``; None when no round's tune passed)."""
+
+    rounds: tuple[Round, ...]
+    uncertainty: Uncertainty = field(repr=False)
+
+    @property
+    def result(self) -> TuneResult | None:
+        passing = [r.tune for r in self.rounds if r.tune.passed]
+        return passing[-1] if passing else None
+
+    @property
+    def robust(self) -> bool:
+        """The last round's tune passed and its search found no violating plant."""
+        last = self.rounds[-1]
+        return last.tune.passed and last.search is not None and not last.violations
+
+    def summary(self) -> dict[str, Any]:
+        last = self.rounds[-1]
+        stop = None if self.robust else (
+            {"reason": "the tune did not meet its constraints", "failing": [n for n, _ in last.tune.failing[:10]]}
+            if not last.tune.passed else
+            {"reason": "rounds exhausted with violating plants",
+             "violations": [{"row": n, "value": v, "speed_rpm": s, "x": dict(zip(self.uncertainty.keys, x))}
+                            for n, v, s, x in last.violations]})
+        return {"robust_as_far_as_searched": self.robust, "rounds": [r.to_dict() for r in self.rounds],
+                "stopped": stop,
+                "note": "the search gives lower bounds on the worst case; the Monte Carlo is the certificate"}
+
+
+@single_blas_thread()
+def robust_tune(speed_rpm: float | None = None, *, spec: TuningSpec | PathLike = DEFAULT_SPEC,
+                uncertainty: PathLike = DEFAULT_UNCERTAINTY, rounds: int = ROUNDS, max_iter: int | None = None,
+                progress: TextIO | None = None) -> RobustTuneResult:
+    """Tune, search the worst plants, add the violating ones, tune again (module docstring); ``max_iter``
+    replaces the spec's IPOPT iterations per round (an iteration budget, not a goal)."""
+    unc = load_uncertainty(str(uncertainty))
+    model = load_model(unc.model_path())
+    base = spec if isinstance(spec, TuningSpec) else load_spec(spec)
+    if speed_rpm is not None:
+        base = base.with_speed(require_speed("speed_rpm", speed_rpm, model, positive=True))
+    lo, hi = min(base.speeds_rpm), max(base.speeds_rpm)
+    added: list[DrawnPlant] = []
+    done: list[Round] = []
+    say = (lambda line: print(f"robust tune: {line}", file=progress, flush=True)) if progress else (lambda _: None)
+    for k in range(int(rounds)):
+        current = dataclasses.replace(base, plants=base.plants + tuple(added))
+        say(f"round {k + 1}: tuning on {len(current.plants)} plants")
+        t = tune(spec=current, model=model, max_iter=max_iter)
+        if not t.passed:
+            done.append(Round(tuple(p.label for p in current.plants), t))
+            say(f"round {k + 1}: the tune did not pass ({t.status}, {len(t.failing)} constraints not met)")
+            break
+        w = worst_case(t.controller, unc, current, from_rpm=lo, to_rpm=hi, claimed=False, verify=False,
+                       progress=progress is not None)
+        rnd = Round(tuple(p.label for p in current.plants), t, w)
+        done.append(rnd)
+        say(f"round {k + 1}: {len(rnd.violations)} rows violated at the worst plants found")
+        if not rnd.violations:
+            break
+        seen = {p.x for p in added}
+        for name, _, _, x in rnd.violations:
+            if x not in seen:
+                seen.add(x)
+                added.append(DrawnPlant(f"worst {name} (round {k + 1})", unc, x))
+    return RobustTuneResult(tuple(done), unc)
+
+
+__all__ = ["ROUNDS", "DrawnPlant", "RobustTuneResult", "Round", "robust_tune"]
