@@ -286,3 +286,15 @@ def test_the_corners_of_coupled_keys_load(box):
             nominal = _file_value(f"bearing.eddy.{g}.datum_magnitude")
             magnitude = box.apply(DEFAULT_MODEL, x, f"eddy {g} corner {i}").bearing.eddy(g).datum_magnitude
             assert magnitude in (nominal * 0.9, nominal * 1.1)
+
+
+def test_a_scaled_box_shrinks_every_range_about_the_nominal_point():
+    unc = load_uncertainty(FILE)
+    half = unc.scaled(0.5)
+    nom = unc.nominal()
+    assert np.allclose(half.lo, nom + 0.5 * (unc.lo - nom)) and np.allclose(half.hi, nom + 0.5 * (unc.hi - nom))
+    assert np.array_equal(half.nominal(), nom) and half.keys == unc.keys and half.name.endswith("x0.5")
+    assert np.all((half.sample(200, 1) >= half.lo) & (half.sample(200, 1) <= half.hi))
+    assert np.array_equal(unc.scaled(1.0).lo, unc.lo)
+    with pytest.raises(ValueError, match="scale"):
+        unc.scaled(0.0)

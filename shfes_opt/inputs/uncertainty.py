@@ -158,6 +158,19 @@ class Uncertainty:
         """The model file this box varies."""
         return named_file(self.model)
 
+    def scaled(self, scale: float) -> Uncertainty:
+        """The box shrunk (or kept, ``scale`` 1) about its nominal point: each range ``nominal + scale (lo -
+        nominal)`` to ``nominal + scale (hi - nominal)``, same kinds and distributions; named ``<name> x<scale>``
+        so that draws and reports say which box they came from (the file on disk is the whole box)."""
+        if not 0.0 < float(scale) <= 1.0:
+            raise ValueError(f"scaled: scale = {scale!r}: must be in (0, 1]")
+        s = float(scale)
+        params = tuple(dataclasses.replace(q, lo=q.nominal + s * (q.lo - q.nominal),
+                                           hi=q.nominal + s * (q.hi - q.nominal),
+                                           source=f"{q.source} (the box scaled by {s:g} about nominal)")
+                       for q in self.parameters)
+        return dataclasses.replace(self, name=f"{self.name} x{s:g}", parameters=params)
+
     def corners(self, keys: tuple[str, ...] | list[str] | None = None) -> np.ndarray:
         """The vertices of the box, as factors and offsets, shape (2^q, p).
 

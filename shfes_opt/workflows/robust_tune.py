@@ -112,11 +112,11 @@ class RobustTuneResult:
 
 @single_blas_thread()
 def robust_tune(speed_rpm: float | None = None, *, spec: TuningSpec | PathLike = DEFAULT_SPEC,
-                uncertainty: PathLike = DEFAULT_UNCERTAINTY, rounds: int = ROUNDS, max_iter: int | None = None,
+                uncertainty: Uncertainty | PathLike = DEFAULT_UNCERTAINTY, rounds: int = ROUNDS, max_iter: int | None = None,
                 progress: TextIO | None = None) -> RobustTuneResult:
     """Tune, search the worst plants, add the violating ones, tune again (module docstring); ``max_iter``
     replaces the spec's IPOPT iterations per round (an iteration budget, not a goal)."""
-    unc = load_uncertainty(str(uncertainty))
+    unc = uncertainty if isinstance(uncertainty, Uncertainty) else load_uncertainty(str(uncertainty))
     model = load_model(unc.model_path())
     base = spec if isinstance(spec, TuningSpec) else load_spec(spec)
     if speed_rpm is not None:
