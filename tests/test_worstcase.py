@@ -185,3 +185,16 @@ def test_the_largest_box_found_by_bisection_is_the_closed_form_one():
     held = max(t["scale"] for t in trials if t["met"])
     failed = min(t["scale"] for t in trials if not t["met"])
     assert held <= exact <= failed and failed - held <= 2.0 ** -12
+
+
+def saddle(x: np.ndarray, rpm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Row 0, x0 x1, is flat at the nominal point (no gradient to follow, no corner screened); row 1, x0 + x1, leads
+    to (1, 1), where row 0 is 1: only pooling the rows' plants finds row 0's worst."""
+    return np.array([x[0] * x[1], x[0] + x[1]]), np.array([[x[1], x[0]], [1.0, 1.0]])
+
+
+def test_every_row_takes_the_worst_over_all_the_plants_found():
+    (prod, total), _ = search(saddle, ["prod", "sum"], -np.ones(2), np.ones(2), np.zeros(2), np.array([0.0]))
+    assert total.x == pytest.approx([1.0, 1.0]) and total.stage != "pooled"
+    assert prod.value == pytest.approx(1.0) and prod.stage == "pooled" and prod.found_by == "sum"
+    assert prod.nominal_value == 0.0 and prod.corner_value == 0.0

@@ -18,6 +18,8 @@ For each row, in three stages:
    has 2^26 corners: this screens the ones a first-order model calls worst, not all.
 3. **Local NLP**: from the worst corner, L-BFGS-B (box bounds, the exact gradient) maximises the row at that speed;
    where the optimum's worst speed of the grid moves, once more from there.
+4. **Pooling**: every row then takes the worst over all the rows' plants, each swept over the grid (a plant found
+   for one goal may be worse for another: the searches are local).
 
 A local search finds *a* bad plant, not the worst: every value it reports is a lower bound on the worst case over
 the box (the row's true maximum may be larger, at a plant it did not reach). What it does give is a plant, which
@@ -27,6 +29,7 @@ file (:func:`shfes_opt.workflows.worstcase.worst_case`).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -70,8 +73,8 @@ class RowWorst:
     """The worst plant found for one row: its point ``x``, speed and value, with the stages' values beside.
 
     ``value`` is a lower bound on the row's maximum over the box (at the grid's speeds), found by ``stage``
-    ("nominal", "corner" or "local"); ``ranked`` the parameters' indices by first-order reach at the nominal
-    point, most first.
+    ("nominal", "corner", "local", or "pooled": on the plant another row's search found, ``found_by``);
+    ``ranked`` the parameters' indices by first-order reach at the nominal point, most first.
     """
 
     name: str
@@ -86,6 +89,7 @@ class RowWorst:
     corner_speed_rpm: float
     ranked: tuple[int, ...]
     local_message: str = ""
+    found_by: str = ""                #: stage "pooled": the row whose search found this plant
 
 
 @dataclass
@@ -219,7 +223,26 @@ def search(evaluate: Evaluator, names: tuple[str, ...] | list[str], lo: np.ndarr
         if progress is not None:
             progress(f"{names[r]}: nominal {v0:+.4g} at {s0:g} rpm, corner {cv:+.4g} at {cs:g} rpm, "
                      f"local {v:+.4g} at {s:g} rpm ({cache.count} evaluations so far)")
-    return out, cache.count
+    # Pooling: a plant found for one row may be worse for another (the searches are local); every row takes the
+    # worst over all the plants found, each swept over the grid (stage "pooled", from the row named in `found_by`).
+    pooled = []
+    for w in out:
+        r = list(names).index(w.name)
+        g = None if r == guard else guard
+        best = (w.value, w.x, w.speed_rpm, "")
+        for other in out:
+            if other is w:
+                continue
+            v, sp = cache.sweep(other.x, speeds, r, g)
+            if np.isfinite(v) and v > best[0]:
+                best = (v, other.x, sp, other.name)
+        pooled.append(w if not best[3] else dataclasses.replace(
+            w, value=best[0], x=best[1].copy(), speed_rpm=best[2], stage="pooled", found_by=best[3]))
+    if progress is not None:
+        for w in pooled:
+            if w.stage == "pooled":
+                progress(f"{w.name}: {w.value:+.4g} at {w.speed_rpm:g} rpm on the plant found for {w.found_by}")
+    return pooled, cache.count
 
 
 class LoopRows:

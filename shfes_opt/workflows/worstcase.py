@@ -110,7 +110,7 @@ class WorstCaseResult(Result):
             "search_speeds_rpm": [float(s) for s in self.search_speeds_rpm],
             "search": (f"per row: the nominal plant at every search speed; the 2^{SCREEN_KEYS} corners of the "
                        f"{SCREEN_KEYS} parameters of largest first-order reach at the row's worst speed; L-BFGS-B "
-                       "with the exact gradient from the worst corner"),
+                       "with the exact gradient from the worst corner; then every row the worst over all the rows' plants"),
             "lower_bound": ("a local search: every value found is a lower bound on the row's worst case over the "
                             "box, not the worst case itself"),
             "guard": (f"every row but {GUARD_ROW} is searched over plants that meet {GUARD_ROW} (on an unstable "
@@ -122,7 +122,8 @@ class WorstCaseResult(Result):
                       "nominal": {"value": r.nominal_value, "speed_rpm": r.nominal_speed_rpm},
                       "corner": {"value": r.corner_value, "speed_rpm": r.corner_speed_rpm},
                       "most_influential": [keys[j] for j in r.ranked[:SCREEN_KEYS]],
-                      "local_search": r.local_message, "file": _file_of(self.verified, r.name),
+                      "local_search": r.local_message, "found_by": r.found_by or r.name,
+                      "file": _file_of(self.verified, r.name),
                       "x": self.point(r.x)} for r in self.rows],
             "verification": {
                 "how": (f"each worst plant rebuilt from its model file and checked {self.plan.from_rpm:g}.."
