@@ -131,6 +131,7 @@ def test_the_worst_decay_found_is_what_the_rebuilt_plant_shows(tmp_path):
     (["nope.toml"], "nope.toml: cannot be read"),
     (["results/tune-5000/controller.toml", "--uncertainty", "models/shfes-100kwh.toml"], "uncertainty"),
     (["results/tune-5000/controller.toml", "--to", "9999"], "--to = 9999"),
+    (["results/tune-5000/controller.toml", "--largest-box", "nutation"], "--largest-box = 'nutation': not a goal row"),
 ])
 def test_shfes_worst_bad_input_is_one_line_exit_2_and_writes_nothing(argv, says, tmp_path, capsys):
     out = tmp_path / "out"

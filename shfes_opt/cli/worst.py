@@ -33,10 +33,11 @@ from shfes_opt.cli import (
 from shfes_opt.inputs.data import record_name
 from shfes_opt.inputs.model import load_model
 from shfes_opt.inputs.uncertainty import load_uncertainty
-from shfes_opt.output.files import locked_out_folder, write_folder
+from shfes_opt.output.files import json_bytes, locked_out_folder, write_folder
+from shfes_opt.tuning.spec import load_spec
 from shfes_opt.workflows.common import rated_rpm
 from shfes_opt.workflows.robust import DEFAULT_UNCERTAINTY, plan_draws
-from shfes_opt.workflows.worstcase import worst_case
+from shfes_opt.workflows.worstcase import default_spec, largest_box, worst_case
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -48,6 +49,10 @@ def _parser() -> argparse.ArgumentParser:
                                   "controller, tuning/schedule.toml for a schedule)")
     p.add_argument("--from", dest="from_rpm", type=float, help="lowest speed [rpm] (default: the claims')")
     p.add_argument("--to", dest="to_rpm", type=float, help="highest speed [rpm] (default: the claims')")
+    p.add_argument("--largest-box", metavar="ROW",
+                   help="instead: the largest scaling of the box about its nominal point over which ROW (a goal row, "
+                        "e.g. min_decay) holds, by bisection (an upper bound: the search's values are lower bounds); "
+                        "writes largest-box.json")
     p.add_argument("--out", metavar="DIR", required=True, help="result folder")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
     return p
@@ -74,6 +79,28 @@ def _main(args) -> int:
         raise UsageError(f"{args.file}: range {plan.from_rpm:g}..{plan.to_rpm:g} rpm: need 0 <= from <= to")
     check_speed("--to" if args.to_rpm is not None else f"{args.file}: claims.to_rpm", plan.to_rpm, rated_rpm(model))
     check_grid(f"{args.file}: range", plan.from_rpm, plan.to_rpm, 10.0)
+    if args.largest_box is not None:
+        spec = load_spec(args.spec if args.spec is not None else default_spec(args.file))
+        rows = [n for g in spec.goals for n in g.names()]
+        if args.largest_box not in rows:
+            raise UsageError(f"--largest-box = {args.largest_box!r}: not a goal row of {record_name(spec.path)} "
+                             f"({', '.join(rows)})")
+        with locked_out_folder(args.out) as out, stage(f"bisecting {args.uncertainty} for {args.largest_box}"):
+            trials = largest_box(args.file, args.largest_box, args.uncertainty, spec, from_rpm=args.from_rpm,
+                                 to_rpm=args.to_rpm)
+            write_folder(out, {"largest-box.json": json_bytes({
+                "row": args.largest_box, "uncertainty": record_name(args.uncertainty), "spec": record_name(spec.path),
+                "bound": "upper: the largest scale met is an upper bound on the largest box the row holds over",
+                "trials": trials})})
+        held = [t["scale"] for t in trials if t["met"]]
+        failed = [t["scale"] for t in trials if not t["met"]]
+        for t in trials:
+            print(f"  scale {t['scale']:.6g}: worst {args.largest_box} found {t['value']:+.4g} at "
+                  f"{t['speed_rpm']:g} rpm ({'met' if t['met'] else 'violated'})")
+        print(f"shfes-worst: {args.largest_box} holds over the box scaled by "
+              f"{max(held) if held else 0:g} and not by {min(failed) if failed else 'n/a'} (as far as searched: an "
+              f"upper bound); wrote {out}")
+        return 0
     with locked_out_folder(args.out) as out, stage(f"searching {args.uncertainty} for the worst plants"):
         r = worst_case(args.file, args.uncertainty, args.spec, from_rpm=args.from_rpm, to_rpm=args.to_rpm,
                        progress=not args.quiet)

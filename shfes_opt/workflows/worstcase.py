@@ -177,7 +177,7 @@ def _label(v: Verified, r: WorstCaseResult) -> str:
     return f"worst plant found for {', '.join(v.rows)} of {r.target}"
 
 
-def _default_spec(target: Controller | GainSchedule | PathLike) -> PathLike:
+def default_spec(target: Controller | GainSchedule | PathLike) -> PathLike:
     schedule = isinstance(target, GainSchedule) or str(target).endswith(".json")
     return SCHEDULE_SPEC if schedule else DEFAULT_SPEC
 
@@ -187,7 +187,7 @@ def _prepare(target, uncertainty, spec, from_rpm, to_rpm, step_rpm, search_step_
     unc = uncertainty if isinstance(uncertainty, Uncertainty) else load_uncertainty(str(uncertainty))
     ref = str(target) if not isinstance(target, (Controller, GainSchedule)) else target
     plan, _ = plan_draws(ref, unc, from_rpm, to_rpm, step_rpm, claimed=claimed)
-    tspec = spec if isinstance(spec, TuningSpec) else load_spec(spec if spec is not None else _default_spec(target))
+    tspec = spec if isinstance(spec, TuningSpec) else load_spec(spec if spec is not None else default_spec(target))
     controller = plan.controller
     own = controller.pack()
     theta_of_rpm = plan.theta if plan.theta is not None else (lambda rpm: own)
@@ -285,4 +285,4 @@ def worst_case(target: Controller | GainSchedule | PathLike,
         search_s=t_search, wall_s=time.perf_counter() - t0)
 
 
-__all__ = ["GUARD_ROW", "SEARCH_STEP_RPM", "Verified", "WorstCaseResult", "largest_box", "worst_case"]
+__all__ = ["GUARD_ROW", "SEARCH_STEP_RPM", "Verified", "WorstCaseResult", "default_spec", "largest_box", "worst_case"]
