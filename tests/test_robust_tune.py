@@ -4,13 +4,18 @@ the NLP as the model file the box draws, nothing else."""
 from __future__ import annotations
 
 import dataclasses
+import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from shfes_opt.inputs.data import DATA
+from shfes_opt.cli.tune import main as tune_main
+from shfes_opt.inputs.data import DATA, DEFAULT_SPEC
 from shfes_opt.inputs.model import load_model
+from shfes_opt.inputs.params import InputError
 from shfes_opt.inputs.uncertainty import load_uncertainty
+from shfes_opt.tuning.spec import load_spec
 from shfes_opt.workflows.robust_tune import DrawnPlant
 
 UNC = DATA / "tuning" / "uncertainty.toml"
@@ -34,3 +39,40 @@ def test_a_drawn_plant_refuses_another_base_model():
     other = dataclasses.replace(load_model(unc.model_path()), sha256="0" * 64, path="elsewhere.toml")
     with pytest.raises(ValueError, match="not from elsewhere.toml"):
         DrawnPlant("p", unc, tuple(unc.nominal())).apply(other)
+
+
+ROBUST_SPEC = DATA / "tuning" / "full-speed-robust.toml"
+
+
+def test_a_robust_spec_names_its_uncertainty_box_scale_and_rounds():
+    spec = load_spec(ROBUST_SPEC)
+    assert Path(spec.uncertainty).resolve() == UNC.resolve()
+    assert spec.box_scale == 0.25 and spec.robust_rounds == 4
+    plain = load_spec(DEFAULT_SPEC)
+    assert plain.uncertainty is None and plain.box_scale == 1.0
+    # the rest is tuning/full-speed.toml's
+    assert [g for g in spec.goals] == [g for g in plain.goals] and spec.variables == plain.variables
+
+
+@pytest.mark.parametrize("edit, says", [
+    (('box_scale = { value = 0.25,', 'box_scale = { value = 2.0,'), "robust.box_scale"),
+    (('uncertainty = "uncertainty.toml"', 'uncertainty = "nowhere.toml"'), "no such uncertainty file"),
+    (('rounds = { value = 4,', 'rounds = { value = 0,'), "robust.rounds"),
+])
+def test_a_bad_robust_table_is_one_line_naming_the_key(edit, says, tmp_path):
+    for name in ("full-speed-start.toml", "uncertainty.toml"):
+        shutil.copy(DATA / "tuning" / name, tmp_path / name)
+    text = ROBUST_SPEC.read_text()
+    assert edit[0] in text
+    (tmp_path / "spec.toml").write_text(text.replace(edit[0], edit[1]))
+    with pytest.raises(InputError, match=says) as err:
+        load_spec(tmp_path / "spec.toml")
+    assert "\n" not in str(err.value)
+
+
+def test_shfes_tune_robust_needs_a_spec_that_names_its_uncertainty(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert tune_main(["--robust", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--robust" in err and "names no uncertainty" in err and "\n" not in err
+    assert not out.exists()

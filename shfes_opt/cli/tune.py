@@ -22,9 +22,10 @@ from shfes_opt.cli import Parser, UsageError, check_speed, run, stage
 from shfes_opt.inputs.data import DEFAULT_MODEL, DEFAULT_SPEC, record_name
 from shfes_opt.inputs.model import load_model
 from shfes_opt.numerics.parallel import single_blas_thread
-from shfes_opt.output.files import locked_out_folder, write_folder
+from shfes_opt.output.files import json_bytes, locked_out_folder, write_folder
 from shfes_opt.tuning.spec import load_spec
 from shfes_opt.workflows.common import MAX_OVERSPEED, rated_rpm
+from shfes_opt.workflows.robust_tune import robust_tune
 from shfes_opt.workflows.tune import TuneResult, tune
 
 
@@ -44,6 +45,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--require-corners", action="store_true",
                    help="refuse a controller that falls short on any corner of the spec's box of plants (16 "
                         "corners of [plants] scale; default: report them in report.json and here)")
+    p.add_argument("--robust", action="store_true",
+                   help="robust tuning: tune, search the worst plant of every goal over the uncertainty box the spec "
+                        "names ([robust] uncertainty, box_scale, rounds), add the violating plants, tune again; "
+                        "writes the folder (and robust.json) only when the worst plants found meet every goal")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return p
 
@@ -68,6 +73,10 @@ def _main(args) -> int:
     check_speed(f"{args.spec}: design speeds up to", max(spec.speeds_rpm), rated)
     design = sorted(spec.speeds_rpm)[len(spec.speeds_rpm) // 2]
     out = Path(args.out) if args.out else Path("results") / f"tune-{design:g}"
+    if args.robust:
+        if spec.uncertainty is None:
+            raise UsageError(f"--robust: {args.spec} names no uncertainty (a [robust] table with uncertainty = FILE)")
+        return _robust(args, spec, out)
     with locked_out_folder(out), single_blas_thread():
         with stage("tuning and re-verifying the controller"):
             result = tune(spec=spec, model=model, max_iter=args.max_iter,
@@ -78,6 +87,27 @@ def _main(args) -> int:
         with stage("summarising and writing the result"):
             write_folder(out, result.files())
     _say_done(result, out)
+    return 0
+
+
+def _robust(args, spec, out: Path) -> int:
+    """``--robust``: the rounds of :func:`~shfes_opt.workflows.robust_tune.robust_tune`; the folder of the last
+    round's tune with ``robust.json`` beside when its search found no violating plant, else the evidence."""
+    with locked_out_folder(out), single_blas_thread():
+        with stage("robust tuning: tuning and searching the worst plants"):
+            r = robust_tune(spec=spec, max_iter=args.max_iter, progress=None if args.quiet else sys.stderr)
+        for k, rnd in enumerate(r.rounds):
+            print(f"  round {k + 1}: {len(rnd.plants)} plants, tune {rnd.tune.status} ({rnd.tune.iterations} "
+                  f"iterations, {'met' if rnd.tune.passed else f'{len(rnd.tune.failing)} constraints not met'})"
+                  + "".join(f"; {n} {v:+.4g} at {sp:g} rpm" for n, v, sp, _ in rnd.violations))
+        if not r.robust:
+            print(f"shfes-tune --robust: not robust over {r.uncertainty.name} as far as searched ({len(r.rounds)} "
+                  f"rounds; nothing written): {r.summary()['stopped']['reason']}")
+            return 1
+        with stage("summarising and writing the result"):
+            write_folder(out, {**r.result.files(), "robust.json": json_bytes(r.summary())})
+    print(f"shfes-tune --robust: the worst plants found over {r.uncertainty.name} meet every goal (a search: lower "
+          f"bounds on the worst case; shfes-robust certifies); wrote {out}")
     return 0
 
 

@@ -124,6 +124,11 @@ class TuningSpec:
     start_high: Controller | None = None
     #: the half-width of the plants' box (``[plants] scale``), whose every corner the re-verification checks
     plant_scale: float = 0.0
+    #: ``[robust]``: the uncertainty file the spec is tuned against (a path, None: not a robust spec), the scale of
+    #: its box about the nominal point and the rounds of tune-and-search (:mod:`shfes_opt.workflows.robust_tune`)
+    uncertainty: str | None = None
+    box_scale: float = 1.0
+    robust_rounds: int = 3
 
     @property
     def corners(self) -> tuple[PlantVariant, ...]:
@@ -236,6 +241,17 @@ def load_spec(path: str | Path, start: str | Path | None = None) -> TuningSpec:
         if ob.has("neighbour_max_iter") else max_iter
     ob.done()
 
+    robust = {}
+    if top.has("robust"):
+        rb = top.section("robust")
+        unc = path.parent / rb.string("uncertainty")
+        if not unc.is_file():
+            raise rb.error("uncertainty", str(unc), "no such uncertainty file (a path relative to the spec's folder)")
+        robust = {"uncertainty": str(unc),
+                  "box_scale": rb.number("box_scale", positive=True, hi=1.0) if rb.has("box_scale") else 1.0,
+                  "robust_rounds": int(rb.number("rounds", integer=True, lo=1, hi=20)) if rb.has("rounds") else 3}
+        rb.done()
+
     gs = top.section("goals")
     goals: list[Goal] = []
     if gs.has("min_damping"):
@@ -267,4 +283,4 @@ def load_spec(path: str | Path, start: str | Path | None = None) -> TuningSpec:
                       goals=tuple(goals), peak_limit=peak, gain_change_weight=weight, max_iter=int(max_iter),
                       neighbour_max_iter=int(neighbour_iter),
                       provenance=tuple(record), start_low=chain_starts.get("start_low"),
-                      start_high=chain_starts.get("start_high"), plant_scale=scale)
+                      start_high=chain_starts.get("start_high"), plant_scale=scale, **robust)

@@ -112,13 +112,25 @@ class RobustTuneResult:
 
 @single_blas_thread()
 def robust_tune(speed_rpm: float | None = None, *, spec: TuningSpec | PathLike = DEFAULT_SPEC,
-                uncertainty: Uncertainty | PathLike = DEFAULT_UNCERTAINTY, rounds: int = ROUNDS, max_iter: int | None = None,
-                progress: TextIO | None = None) -> RobustTuneResult:
-    """Tune, search the worst plants, add the violating ones, tune again (module docstring); ``max_iter``
-    replaces the spec's IPOPT iterations per round (an iteration budget, not a goal)."""
-    unc = uncertainty if isinstance(uncertainty, Uncertainty) else load_uncertainty(str(uncertainty))
-    model = load_model(unc.model_path())
+                uncertainty: Uncertainty | PathLike | None = None, rounds: int | None = None,
+                max_iter: int | None = None, progress: TextIO | None = None) -> RobustTuneResult:
+    """Tune, search the worst plants, add the violating ones, tune again (module docstring).
+
+    ``uncertainty`` and ``rounds`` default to the spec's ``[robust]`` (its file scaled by its ``box_scale``), else
+    the shipped ``tuning/uncertainty.toml`` and :data:`ROUNDS`; ``max_iter`` replaces the spec's IPOPT iterations
+    per round (an iteration budget, not a goal)."""
     base = spec if isinstance(spec, TuningSpec) else load_spec(spec)
+    if isinstance(uncertainty, Uncertainty):
+        unc = uncertainty
+    elif uncertainty is not None:
+        unc = load_uncertainty(str(uncertainty))
+    elif base.uncertainty is not None:
+        unc = load_uncertainty(base.uncertainty)
+        unc = unc.scaled(base.box_scale) if base.box_scale < 1.0 else unc
+    else:
+        unc = load_uncertainty(DEFAULT_UNCERTAINTY)
+    rounds = (base.robust_rounds if base.uncertainty is not None else ROUNDS) if rounds is None else rounds
+    model = load_model(unc.model_path())
     if speed_rpm is not None:
         base = base.with_speed(require_speed("speed_rpm", speed_rpm, model, positive=True))
     lo, hi = min(base.speeds_rpm), max(base.speeds_rpm)
