@@ -16,7 +16,8 @@ from shfes_opt.inputs.model import load_model
 from shfes_opt.inputs.params import InputError
 from shfes_opt.inputs.uncertainty import load_uncertainty
 from shfes_opt.tuning.spec import load_spec
-from shfes_opt.workflows.robust_tune import DrawnPlant
+from shfes_opt.workflows.robust_tune import DrawnPlant, RobustTuneResult, Round
+from shfes_opt.workflows.tune import NotMet
 
 UNC = DATA / "tuning" / "uncertainty.toml"
 
@@ -76,3 +77,15 @@ def test_shfes_tune_robust_needs_a_spec_that_names_its_uncertainty(tmp_path, cap
     err = capsys.readouterr().err.strip()
     assert "--robust" in err and "names no uncertainty" in err and "\n" not in err
     assert not out.exists()
+
+
+def test_a_result_that_is_not_robust_refuses_to_save(tmp_path):
+    unc = load_uncertainty(UNC)
+
+    class _Tune:                                      # a round whose tune did not pass
+        passed, status, iterations, failing = False, "Maximum_Iterations_Exceeded", 60, [("g", 1.0)]
+    r = RobustTuneResult((Round(("nominal",), _Tune()),), unc)
+    assert not r.robust and r.summary()["stopped"]["reason"] == "the tune did not meet its constraints"
+    with pytest.raises(NotMet):
+        r.save(tmp_path / "out")
+    assert not (tmp_path / "out").exists()

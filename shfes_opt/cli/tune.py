@@ -22,7 +22,7 @@ from shfes_opt.cli import Parser, UsageError, check_speed, run, stage
 from shfes_opt.inputs.data import DEFAULT_MODEL, DEFAULT_SPEC, record_name
 from shfes_opt.inputs.model import load_model
 from shfes_opt.numerics.parallel import single_blas_thread
-from shfes_opt.output.files import json_bytes, locked_out_folder, write_folder
+from shfes_opt.output.files import locked_out_folder, write_folder
 from shfes_opt.tuning.spec import load_spec
 from shfes_opt.workflows.common import MAX_OVERSPEED, rated_rpm
 from shfes_opt.workflows.robust_tune import robust_tune
@@ -105,7 +105,7 @@ def _robust(args, spec, out: Path) -> int:
                   f"rounds; nothing written): {r.summary()['stopped']['reason']}")
             return 1
         with stage("summarising and writing the result"):
-            write_folder(out, {**r.result.files(), "robust.json": json_bytes(r.summary())})
+            write_folder(out, r.files())
     print(f"shfes-tune --robust: the worst plants found over {r.uncertainty.name} meet every goal (a search: lower "
           f"bounds on the worst case; shfes-robust certifies); wrote {out}")
     return 0

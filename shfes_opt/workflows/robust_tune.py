@@ -26,10 +26,11 @@ from shfes_opt.inputs.data import DEFAULT_SPEC
 from shfes_opt.inputs.model import ModelParams, load_model
 from shfes_opt.inputs.uncertainty import Uncertainty, load_uncertainty
 from shfes_opt.numerics.parallel import single_blas_thread
+from shfes_opt.output.files import json_bytes
 from shfes_opt.tuning.spec import TuningSpec, load_spec
-from shfes_opt.workflows.common import PathLike, require_speed
+from shfes_opt.workflows.common import PathLike, Result, require_speed
 from shfes_opt.workflows.robust import DEFAULT_UNCERTAINTY
-from shfes_opt.workflows.tune import TuneResult, tune
+from shfes_opt.workflows.tune import NotMet, TuneResult, tune
 from shfes_opt.workflows.worstcase import WorstCaseResult, worst_case
 
 #: Rounds of tune-and-search (each adds the violating plants its search found).
@@ -80,8 +81,9 @@ class Round:
 
 
 @dataclass(frozen=True)
-class RobustTuneResult:
-    """The rounds, and the last passing tune (``result``; None when no round's tune passed)."""
+class RobustTuneResult(Result):
+    """The rounds, and the last passing tune (``result``; None when no round's tune passed). Saved (the last
+    tune's folder and ``robust.json``) only when :attr:`robust`; else :class:`~shfes_opt.workflows.tune.NotMet`."""
 
     rounds: tuple[Round, ...]
     uncertainty: Uncertainty = field(repr=False)
@@ -105,9 +107,22 @@ class RobustTuneResult:
             {"reason": "rounds exhausted with violating plants",
              "violations": [{"row": n, "value": v, "speed_rpm": s, "x": dict(zip(self.uncertainty.keys, x))}
                             for n, v, s, x in last.violations]})
-        return {"robust_as_far_as_searched": self.robust, "rounds": [r.to_dict() for r in self.rounds],
-                "stopped": stop,
+        return {"robust_as_far_as_searched": self.robust, "uncertainty": self.uncertainty.name,
+                "rounds": [r.to_dict() for r in self.rounds], "stopped": stop,
                 "note": "the search gives lower bounds on the worst case; the Monte Carlo is the certificate"}
+
+    def files(self) -> dict[str, bytes]:
+        """The last round's tune folder and ``robust.json``; :class:`NotMet` unless :attr:`robust`."""
+        if not self.robust:
+            raise NotMet(f"robust tuning over {self.uncertainty.name}: not robust as far as searched "
+                         f"({len(self.rounds)} rounds); nothing to save")
+        return {**self.rounds[-1].tune.files(), "robust.json": json_bytes(self.summary())}
+
+    def plot(self) -> dict[str, Any]:
+        """The last round's tune's figures; :class:`NotMet` unless :attr:`robust`."""
+        if not self.robust:
+            raise NotMet(f"robust tuning over {self.uncertainty.name}: not robust; nothing to plot")
+        return self.rounds[-1].tune.plot()
 
 
 @single_blas_thread()
