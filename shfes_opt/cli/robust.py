@@ -78,20 +78,9 @@ def _main(args) -> int:
         raise UsageError(f"--jobs = {args.jobs}: must be in 1..64")
     if not (math.isfinite(args.step) and 0 < args.step <= 10.0):
         raise UsageError(f"--step = {args.step!r}: must be in (0, 10] rpm (the check sweeps densely)")
-    for flag, v in (("--from", args.from_rpm), ("--to", args.to_rpm)):
-        if v is not None and not math.isfinite(v):
-            raise UsageError(f"{flag} = {v!r}: must be a finite number")
     if args.scheduler is not None and importlib.util.find_spec("distributed") is None:
         raise UsageError("--scheduler needs Dask: pip install 'shfes-opt[dask]'")
-    check_input_file(args.file)
-    check_input_file(args.uncertainty)
-    unc = load_uncertainty(args.uncertainty)
-    model = load_model(unc.model_path())
-    plan, _ = plan_draws(args.file, unc, args.from_rpm, args.to_rpm, args.step)
-    if not 0 <= plan.from_rpm <= plan.to_rpm:
-        raise UsageError(f"{args.file}: range {plan.from_rpm:g}..{plan.to_rpm:g} rpm: need 0 <= from <= to")
-    check_speed("--to" if args.to_rpm is not None else f"{args.file}: claims.to_rpm", plan.to_rpm, rated_rpm(model))
-    check_grid(f"{args.file}: range", plan.from_rpm, plan.to_rpm, args.step)
+    check_box_range(args.file, args.uncertainty, args.from_rpm, args.to_rpm, args.step)
     with locked_out_folder(args.out) as out, stage(f"checking {args.draws} draws of {args.uncertainty}"):
         r = monte_carlo(args.file, args.uncertainty, args.draws, args.seed, from_rpm=args.from_rpm,
                         to_rpm=args.to_rpm, step_rpm=args.step, jobs=args.jobs, scheduler=args.scheduler,
@@ -119,6 +108,24 @@ def _main(args) -> int:
               f"{' --claimed' if r.claimed else ''}{band} --model "
               f"{out / f'failing/draw-{d.index}.toml'}")
     return 0 if r.passed else 1
+
+
+def check_box_range(file: str, uncertainty: str, from_rpm: float | None, to_rpm: float | None, step: float) -> None:
+    """The checks of a command that runs FILE over an uncertainty box (shfes-robust, shfes-worst), before anything
+    is computed: finite ``--from``/``--to``, readable files, the range (given, else claimed) within 0 and the
+    uncertainty's model's overspeed limit, and at most MAX_GRID_POINTS speeds every ``step``."""
+    for flag, v in (("--from", from_rpm), ("--to", to_rpm)):
+        if v is not None and not math.isfinite(v):
+            raise UsageError(f"{flag} = {v!r}: must be a finite number")
+    check_input_file(file)
+    check_input_file(uncertainty)
+    unc = load_uncertainty(uncertainty)
+    plan, _ = plan_draws(file, unc, from_rpm, to_rpm, step)
+    if not 0 <= plan.from_rpm <= plan.to_rpm:
+        raise UsageError(f"{file}: range {plan.from_rpm:g}..{plan.to_rpm:g} rpm: need 0 <= from <= to")
+    check_speed("--to" if to_rpm is not None else f"{file}: claims.to_rpm", plan.to_rpm,
+                rated_rpm(load_model(unc.model_path())))
+    check_grid(f"{file}: range", plan.from_rpm, plan.to_rpm, step)
 
 
 def _value(v: float | None) -> str:

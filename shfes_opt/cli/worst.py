@@ -18,25 +18,20 @@ The command is a shell over :func:`shfes_opt.workflows.worstcase.worst_case`.
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 
 from shfes_opt.cli import (
     Parser,
     UsageError,
-    check_grid,
     check_input_file,
-    check_speed,
     run,
     stage,
 )
+from shfes_opt.cli.robust import check_box_range
 from shfes_opt.inputs.data import record_name
-from shfes_opt.inputs.model import load_model
-from shfes_opt.inputs.uncertainty import load_uncertainty
 from shfes_opt.output.files import json_bytes, locked_out_folder, write_folder
 from shfes_opt.tuning.spec import load_spec
-from shfes_opt.workflows.common import rated_rpm
-from shfes_opt.workflows.robust import DEFAULT_UNCERTAINTY, plan_draws
+from shfes_opt.workflows.robust import DEFAULT_UNCERTAINTY
 from shfes_opt.workflows.worstcase import default_spec, largest_box, worst_case
 
 
@@ -65,20 +60,9 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(args) -> int:
-    for flag, v in (("--from", args.from_rpm), ("--to", args.to_rpm)):
-        if v is not None and not math.isfinite(v):
-            raise UsageError(f"{flag} = {v!r}: must be a finite number")
-    check_input_file(args.file)
-    check_input_file(args.uncertainty)
+    check_box_range(args.file, args.uncertainty, args.from_rpm, args.to_rpm, 10.0)
     if args.spec is not None:
         check_input_file(args.spec)
-    unc = load_uncertainty(args.uncertainty)
-    model = load_model(unc.model_path())
-    plan, _ = plan_draws(args.file, unc, args.from_rpm, args.to_rpm, 10.0)
-    if not 0 <= plan.from_rpm <= plan.to_rpm:
-        raise UsageError(f"{args.file}: range {plan.from_rpm:g}..{plan.to_rpm:g} rpm: need 0 <= from <= to")
-    check_speed("--to" if args.to_rpm is not None else f"{args.file}: claims.to_rpm", plan.to_rpm, rated_rpm(model))
-    check_grid(f"{args.file}: range", plan.from_rpm, plan.to_rpm, 10.0)
     if args.largest_box is not None:
         spec = load_spec(args.spec if args.spec is not None else default_spec(args.file))
         rows = [n for g in spec.goals for n in g.names()]
