@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from shfes_opt.analysis.metrics import modal_form_of
+from shfes_opt.analysis.metrics import modal_form_of, speed_metrics
 from shfes_opt.analysis.worstcase import (
     LoopRows,
     corner_points,
@@ -15,12 +18,17 @@ from shfes_opt.analysis.worstcase import (
     weighted_eigen_derivatives,
 )
 from shfes_opt.cli.worst import main
-from shfes_opt.inputs.data import DEFAULT_SPEC
+from shfes_opt.control.controller import load_controller
+from shfes_opt.inputs.data import DATA, DEFAULT_SPEC
+from shfes_opt.inputs.model import load_model
+from shfes_opt.inputs.uncertainty import load_uncertainty
+from shfes_opt.system.closedloop import build_closed_loop
+from shfes_opt.system.plant import build_plant
 from shfes_opt.tuning.derivatives import NEEDED, LoopDerivatives
-from shfes_opt.tuning.goals import CaseEval
+from shfes_opt.tuning.goals import CaseEval, MinDecay
 from shfes_opt.tuning.spec import load_spec
 from shfes_opt.units import RPM
-from shfes_opt.workflows.worstcase import worst_case
+from shfes_opt.workflows.worstcase import LargestBoxResult, worst_case
 
 M_KG, K0, C0, FLOOR = 10.0, 4.0e4, 60.0, 0.05
 
@@ -115,16 +123,20 @@ def test_a_guarded_row_is_searched_where_the_guard_holds_and_the_guard_row_ungua
 @pytest.mark.slow
 def test_the_worst_decay_found_is_what_the_rebuilt_plant_shows(tmp_path):
     """The search runs on the parametric loop; its worst plant, rebuilt from the model file it writes, must show
-    the rightmost root the search saw (within the parametric loop's stated approximation, 1e-3 of |lambda|)."""
+    the rightmost root the search saw, within the parametric loop's stated housing error (6.1e-4 of |lambda|, taken
+    as 1e-3) plus the KS maximum's excess over the max (at most log(N)/rho of the row, N poles)."""
     r = worst_case("results/tune-5000/controller.toml", rows=("min_decay",))
     (row,), (plant,) = r.rows, r.verified
     assert row.value >= row.corner_value >= row.nominal_value
-    rate = next(g.rate_per_s for g in r.spec.goals if hasattr(g, "rate_per_s"))
-    seen_re = rate * (row.value - 1.0)                  # KS >= max: the search's largest Re, from above
-    rebuilt_re = plant.report.worst["max_real_part"]
-    assert rebuilt_re == pytest.approx(seen_re, abs=1e-3 * 2 * np.pi * 1000 + 0.05 * abs(seen_re))
-    saved = r.save(tmp_path / "worst")
-    assert (saved / plant.file).is_file() and (saved / "report.json").is_file()
+    goal = next(g for g in r.spec.goals if isinstance(g, MinDecay))
+    seen_re = goal.rate_per_s * (row.value - 1.0)        # KS >= max: the search's largest Re, from above
+    rebuilt = build_closed_loop(build_plant(load_model(Path(r.save(tmp_path / "worst")) / plant.file)),
+                                load_controller("results/tune-5000/controller.toml"))
+    lam = speed_metrics(rebuilt, row.speed_rpm, exact=False, steady=False).poles
+    top = lam[np.argmax(lam.real)]
+    ks_excess = goal.rate_per_s * np.log(lam.size) / goal.rho
+    assert abs(top.real - seen_re) <= 1e-3 * abs(top) + ks_excess
+    assert plant.report.worst["max_real_part"] >= top.real
 
 
 @pytest.mark.parametrize("argv, says", [
@@ -199,3 +211,14 @@ def test_every_row_takes_the_worst_over_all_the_plants_found():
     assert total.x == pytest.approx([1.0, 1.0]) and total.stage != "pooled"
     assert prod.value == pytest.approx(1.0) and prod.stage == "pooled" and prod.found_by == "sum"
     assert prod.nominal_value == 0.0 and prod.corner_value == 0.0
+
+
+def test_the_largest_box_result_reads_its_trials():
+    from_trials = LargestBoxResult("min_decay", load_uncertainty(DATA / "tuning" / "uncertainty.toml"),
+                                   load_spec(DEFAULT_SPEC), tuple({"scale": sc, "met": met, "value": v}
+                                                                  for sc, met, v in ((1.0, False, 40.7),
+                                                                                     (0.5, True, -1.4),
+                                                                                     (0.75, False, 1.2))))
+    assert from_trials.held == 0.5 and from_trials.failed == 0.75
+    body = json.loads(from_trials.files()["largest-box.json"])
+    assert body["held"] == 0.5 and body["failed"] == 0.75 and len(body["trials"]) == 3

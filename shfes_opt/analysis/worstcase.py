@@ -16,8 +16,9 @@ For each row, in three stages:
    first-order reach; the ``2^k`` corners of the ``k`` most influential parameters (the others at the end their
    gradient's sign points to) are evaluated, the worst is re-swept over the grid for its own worst speed. The box
    has 2^26 corners: this screens the ones a first-order model calls worst, not all.
-3. **Local NLP**: from the worst corner, L-BFGS-B (box bounds, the exact gradient) maximises the row at that speed;
-   where the optimum's worst speed of the grid moves, once more from there.
+3. **Local NLP**: from the worst corner, L-BFGS-B (box bounds, the exact gradient) maximises the row at that speed
+   (with a guard row, SLSQP keeps the guard met: :func:`search`); where the optimum's worst speed of the grid
+   moves, once more from there.
 4. **Pooling**: every row then takes the worst over all the rows' plants, each swept over the grid (a plant found
    for one goal may be worse for another: the searches are local).
 

@@ -3,8 +3,10 @@
 For each goal row of the spec (the damping and rigid-body floors, the decay rate, each axis group's sensitivity
 peak, each group's amplifier voltage, current and DAC amplitude) searches the uncertainty file's box: the nominal
 plant over the claimed range every 100 rpm, the corners of the four most influential parameters at its worst
-speed, then a local NLP (L-BFGS-B) with exact derivatives with respect to the uncertain parameters. A local
-search gives a LOWER BOUND on the worst case: a worse plant may exist that it did not reach.
+speed, then a local NLP with exact derivatives with respect to the uncertain parameters (L-BFGS-B for the decay
+rate; SLSQP subject to the decay rate for every other goal, so that they are searched over plants the loop keeps
+stable), then every goal the worst over all the plants found. A local search gives a LOWER BOUND on the worst case:
+a worse plant may exist that it did not reach.
 
 Each worst plant found is written as ``worst/<row>.toml`` (``shfes-check FILE --claimed --model`` takes it),
 rebuilt from that file and checked over the whole claimed range every 10 rpm with the claimed floors (fitted and
@@ -29,7 +31,7 @@ from shfes_opt.cli import (
 )
 from shfes_opt.cli.robust import check_box_range
 from shfes_opt.inputs.data import record_name
-from shfes_opt.output.files import json_bytes, locked_out_folder, write_folder
+from shfes_opt.output.files import locked_out_folder, write_folder
 from shfes_opt.tuning.spec import load_spec
 from shfes_opt.workflows.robust import DEFAULT_UNCERTAINTY
 from shfes_opt.workflows.worstcase import default_spec, largest_box, worst_case
@@ -70,20 +72,14 @@ def _main(args) -> int:
             raise UsageError(f"--largest-box = {args.largest_box!r}: not a goal row of {record_name(spec.path)} "
                              f"({', '.join(rows)})")
         with locked_out_folder(args.out) as out, stage(f"bisecting {args.uncertainty} for {args.largest_box}"):
-            trials = largest_box(args.file, args.largest_box, args.uncertainty, spec, from_rpm=args.from_rpm,
-                                 to_rpm=args.to_rpm)
-            write_folder(out, {"largest-box.json": json_bytes({
-                "row": args.largest_box, "uncertainty": record_name(args.uncertainty), "spec": record_name(spec.path),
-                "bound": "upper: the largest scale met is an upper bound on the largest box the row holds over",
-                "trials": trials})})
-        held = [t["scale"] for t in trials if t["met"]]
-        failed = [t["scale"] for t in trials if not t["met"]]
-        for t in trials:
-            print(f"  scale {t['scale']:.6g}: worst {args.largest_box} found {t['value']:+.4g} at "
-                  f"{t['speed_rpm']:g} rpm ({'met' if t['met'] else 'violated'})")
-        print(f"shfes-worst: {args.largest_box} holds over the box scaled by "
-              f"{max(held) if held else 0:g} and not by {min(failed) if failed else 'n/a'} (as far as searched: an "
-              f"upper bound); wrote {out}")
+            b = largest_box(args.file, args.largest_box, args.uncertainty, spec, from_rpm=args.from_rpm,
+                            to_rpm=args.to_rpm)
+            write_folder(out, b.files())
+        for t in b.trials:
+            print(f"  scale {t['scale']:.6g}: worst {b.row} found {t['value']:+.4g} at {t['speed_rpm']:g} rpm "
+                  f"({'met' if t['met'] else 'violated'})")
+        print(f"shfes-worst: {b.row} holds over the box scaled by {b.held:g} and not by "
+              f"{'n/a' if b.failed is None else f'{b.failed:g}'} (as far as searched: an upper bound); wrote {out}")
         return 0
     with locked_out_folder(args.out) as out, stage(f"searching {args.uncertainty} for the worst plants"):
         r = worst_case(args.file, args.uncertainty, args.spec, from_rpm=args.from_rpm, to_rpm=args.to_rpm,

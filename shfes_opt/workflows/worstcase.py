@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
-from shfes_opt.analysis.check import speed_grid
+from shfes_opt.analysis.check import Floors, speed_grid
 from shfes_opt.analysis.worstcase import (
     LOCAL_ITERATIONS,
     SCREEN_KEYS,
@@ -109,8 +109,9 @@ class WorstCaseResult(Result):
             "from_rpm": self.plan.from_rpm, "to_rpm": self.plan.to_rpm,
             "search_speeds_rpm": [float(s) for s in self.search_speeds_rpm],
             "search": (f"per row: the nominal plant at every search speed; the 2^{SCREEN_KEYS} corners of the "
-                       f"{SCREEN_KEYS} parameters of largest first-order reach at the row's worst speed; L-BFGS-B "
-                       "with the exact gradient from the worst corner; then every row the worst over all the rows' plants"),
+                       f"{SCREEN_KEYS} parameters of largest first-order reach at the row's worst speed; from the "
+                       "worst corner, with the exact gradient, L-BFGS-B (the decay row) or SLSQP subject to the decay "
+                       "row (every other row); then every row the worst over all the rows' plants"),
             "lower_bound": ("a local search: every value found is a lower bound on the row's worst case over the "
                             "box, not the worst case itself"),
             "guard": (f"every row but {GUARD_ROW} is searched over plants that meet {GUARD_ROW} (on an unstable "
@@ -203,23 +204,58 @@ def _row_indices(rows, names) -> tuple[int, ...]:
     return tuple(names.index(r) for r in rows)
 
 
+@dataclass(frozen=True)
+class LargestBoxResult(Result):
+    """The bisection of :func:`largest_box`: one record per trial (``scale``, ``met``, the row's worst value found,
+    its speed [rpm], stage and point), in trial order."""
+
+    row: str
+    uncertainty: Uncertainty = field(repr=False)
+    spec: TuningSpec = field(repr=False)
+    trials: tuple[dict[str, Any], ...] = ()
+
+    @property
+    def held(self) -> float:
+        """The largest scale the search found no violating plant at (0 when none)."""
+        return max((t["scale"] for t in self.trials if t["met"]), default=0.0)
+
+    @property
+    def failed(self) -> float | None:
+        """The smallest scale the search found a violating plant at (None when none)."""
+        return min((t["scale"] for t in self.trials if not t["met"]), default=None)
+
+    def summary(self) -> dict[str, Any]:
+        """``largest-box.json``."""
+        return {"row": self.row, "uncertainty": record_name(self.uncertainty.path),
+                "spec": record_name(self.spec.path) if self.spec.path else None, "held": self.held,
+                "failed": self.failed,
+                "bound": "upper: the largest scale met is an upper bound on the largest box the row holds over",
+                "trials": list(self.trials)}
+
+    def files(self) -> dict[str, bytes]:
+        return {"largest-box.json": json_bytes(self.summary())}
+
+    def plot(self) -> dict[str, Figure]:
+        return {}
+
+
 @single_blas_thread()
 def largest_box(target: Controller | GainSchedule | PathLike, row: str = GUARD_ROW,
                 uncertainty: Uncertainty | PathLike = DEFAULT_UNCERTAINTY, spec: TuningSpec | PathLike | None = None,
                 *, steps: int = 6, from_rpm: float | None = None, to_rpm: float | None = None,
-                claimed: bool = True) -> list[dict[str, Any]]:
+                claimed: bool = True) -> LargestBoxResult:
     """The largest scaling of the box about its nominal point over which the search finds no plant violating
     ``row`` (:func:`~shfes_opt.analysis.worstcase.largest_scale`: the whole box, then ``steps`` bisections; an
-    upper bound on the largest box the goal holds over, the search's values being lower bounds). One record per
-    trial: ``scale``, ``met``, the row's worst value found, its speed [rpm], stage and point."""
-    unc, _, _, evaluator, speeds = _prepare(target, uncertainty, spec, from_rpm, to_rpm, 10.0, SEARCH_STEP_RPM,
-                                            claimed)
+    upper bound on the largest box the goal holds over, the search's values being lower bounds)."""
+    unc, _, tspec, evaluator, speeds = _prepare(target, uncertainty, spec, from_rpm, to_rpm, 10.0, SEARCH_STEP_RPM,
+                                                claimed)
     names = evaluator.names
     (r,) = _row_indices((row,), names)
     guard = names.index(GUARD_ROW) if GUARD_ROW in names else None
     trials = largest_scale(evaluator, names, r, unc.lo, unc.hi, unc.nominal(), speeds, steps=steps, guard=guard)
-    return [{"scale": t["scale"], "met": t["met"], "value": t["worst"].value, "speed_rpm": t["worst"].speed_rpm,
-             "stage": t["worst"].stage, "x": {k: float(v) for k, v in zip(unc.keys, t["worst"].x)}} for t in trials]
+    return LargestBoxResult(row, unc, tspec, tuple(
+        {"scale": t["scale"], "met": t["met"], "value": t["worst"].value, "speed_rpm": t["worst"].speed_rpm,
+         "stage": t["worst"].stage, "x": {k: float(v) for k, v in zip(unc.keys, t["worst"].x)}} for t in trials))
 
 
 @single_blas_thread()
@@ -228,7 +264,8 @@ def worst_case(target: Controller | GainSchedule | PathLike,
                spec: TuningSpec | PathLike | None = None, *, from_rpm: float | None = None,
                to_rpm: float | None = None, step_rpm: float = 10.0, search_step_rpm: float = SEARCH_STEP_RPM,
                claimed: bool = True, screen_keys: int = SCREEN_KEYS, max_iter: int = LOCAL_ITERATIONS,
-               rows: tuple[str, ...] | None = None, verify: bool = True, progress: bool = False) -> WorstCaseResult:
+               rows: tuple[str, ...] | None = None, verify: bool = True, floors: Floors | None = None,
+               progress: bool = False) -> WorstCaseResult:
     """Search the uncertainty box for the worst plant of each goal of ``spec`` and verify each plant found.
 
     Parameters
@@ -248,6 +285,8 @@ def worst_case(target: Controller | GainSchedule | PathLike,
         The goal rows to search (default: all the spec's).
     verify
         Rebuild each worst plant found from its model file and check it over the range (else the search alone).
+    floors
+        The verification's floors (default: the target's claimed ones, else the check's defaults).
     progress
         One line per row on stderr.
     """
@@ -255,6 +294,7 @@ def worst_case(target: Controller | GainSchedule | PathLike,
     unc, plan, tspec, evaluator, speeds = _prepare(target, uncertainty, spec, from_rpm, to_rpm, step_rpm,
                                                   search_step_rpm, claimed)
     model_text = read_input_file(unc.model_path()).decode("utf-8")
+    plan = plan if floors is None else dataclasses.replace(plan, floors=floors)
     controller, names = plan.controller, evaluator.names
     chosen = None if rows is None else _row_indices(rows, names)
     say = (lambda line: print(f"shfes-worst: {line}", file=sys.stderr)) if progress else None
@@ -285,4 +325,5 @@ def worst_case(target: Controller | GainSchedule | PathLike,
         search_s=t_search, wall_s=time.perf_counter() - t0)
 
 
-__all__ = ["GUARD_ROW", "SEARCH_STEP_RPM", "Verified", "WorstCaseResult", "default_spec", "largest_box", "worst_case"]
+__all__ = ["GUARD_ROW", "SEARCH_STEP_RPM", "LargestBoxResult", "Verified", "WorstCaseResult", "default_spec", "largest_box",
+           "worst_case"]
