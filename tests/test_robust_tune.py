@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from shfes_opt.analysis.worstcase import RowWorst
 from shfes_opt.cli.tune import main as tune_main
 from shfes_opt.inputs.data import DATA, DEFAULT_SPEC
 from shfes_opt.inputs.model import load_model
@@ -89,3 +90,22 @@ def test_a_result_that_is_not_robust_refuses_to_save(tmp_path):
     with pytest.raises(NotMet):
         r.save(tmp_path / "out")
     assert not (tmp_path / "out").exists()
+
+
+def test_a_worst_plant_the_search_calls_met_but_the_rebuilt_plant_fails_is_a_violation():
+    row = RowWorst("min_damping", np.ones(26), 4750.0, -0.01, "local", -0.2, 4750.0, -0.1, np.ones(26), 4750.0, ())
+    other = dataclasses.replace(row, name="sensitivity_tilt", x=np.full(26, 1.01))
+
+    class _Verified:
+        def __init__(self, rows, passed):
+            self.rows, self.passed = rows, passed
+
+    class _Search:
+        rows = (row, other)
+        verified = (_Verified(("min_damping",), False), _Verified(("sensitivity_tilt",), True))
+
+    class _Tune:
+        passed = True
+    rnd = Round(("nominal",), _Tune(), _Search())
+    assert [v[0] for v in rnd.violations] == ["min_damping"]
+    assert not RobustTuneResult((rnd,), load_uncertainty(UNC)).robust

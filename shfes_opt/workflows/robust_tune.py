@@ -6,7 +6,9 @@ The set starts as the spec's own plants (the nominal one and its ``plants.scale`
 :func:`~shfes_opt.workflows.tune.tune` of the spec with the plants added so far (a plant of the box enters the
 NLP as a model file drawn by :meth:`~shfes_opt.inputs.uncertainty.Uncertainty.apply`: rebuilt, not the
 parametric loop's approximation), from the spec's own start (the bounds stay the spec's), and one
-:func:`~shfes_opt.workflows.worstcase.worst_case` search of the tuned controller over the design band. The
+:func:`~shfes_opt.workflows.worstcase.worst_case` search of the tuned controller over the design band, each worst
+plant found rebuilt from its model file and checked every 10 rpm with every goal of the spec as a floor (a plant
+the search calls met but the rebuilt plant fails counts as violating). The
 search gives lower bounds on the worst case: a round whose worst plants found all meet their goals is *robust as
 far as the search sees*, not certified; the Monte Carlo (``shfes-robust``) is the certificate.
 
@@ -27,6 +29,7 @@ from shfes_opt.inputs.model import ModelParams, load_model
 from shfes_opt.inputs.uncertainty import Uncertainty, load_uncertainty
 from shfes_opt.numerics.parallel import single_blas_thread
 from shfes_opt.output.files import json_bytes
+from shfes_opt.tuning.claims import spec_floors
 from shfes_opt.tuning.spec import TuningSpec, load_spec
 from shfes_opt.workflows.common import PathLike, Result, require_speed
 from shfes_opt.workflows.robust import DEFAULT_UNCERTAINTY
@@ -66,11 +69,13 @@ class Round:
 
     @property
     def violations(self) -> list[tuple[str, float, float, tuple[float, ...]]]:
-        """(row, value, speed [rpm], point) of every row whose worst plant found violates its goal."""
+        """(row, value, speed [rpm], point) of every row whose worst plant found violates its goal: in the search
+        (value > 0, on the parametric loop) or in the verification of that plant rebuilt from its model file."""
         if self.search is None:
             return []
+        failed = {row for v in self.search.verified if not v.passed for row in v.rows}
         return [(r.name, r.value, r.speed_rpm, tuple(float(v) for v in r.x)) for r in self.search.rows
-                if r.value > 0]
+                if r.value > 0 or r.name in failed]
 
     def to_dict(self) -> dict[str, Any]:
         t = self.tune
@@ -160,8 +165,8 @@ def robust_tune(speed_rpm: float | None = None, *, spec: TuningSpec | PathLike =
             done.append(Round(tuple(p.label for p in current.plants), t))
             say(f"round {k + 1}: the tune did not pass ({t.status}, {len(t.failing)} constraints not met)")
             break
-        w = worst_case(t.controller, unc, current, from_rpm=lo, to_rpm=hi, claimed=False, verify=False,
-                       progress=progress is not None)
+        w = worst_case(t.controller, unc, current, from_rpm=lo, to_rpm=hi, claimed=False,
+                       floors=spec_floors(current), progress=progress is not None)
         rnd = Round(tuple(p.label for p in current.plants), t, w)
         done.append(rnd)
         say(f"round {k + 1}: {len(rnd.violations)} rows violated at the worst plants found")
