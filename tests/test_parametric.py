@@ -123,13 +123,23 @@ def test_housing_corners_poles(setup, corner):
         assert rel < POLE_RTOL and dz < DAMPING_ATOL
 
 
+#: The fixed-pole eddy fit's loop against the refitted plant's, as measured (docs/robustness.md), by datum corner
+#: and speed: (0.8, 1.1) 2.7e-2 of |lambda| and 1.0e-2 in damping at 0 rpm, 0.55 and 0.13 at 5000 rpm;
+#: (1.2, 0.9) 6.1e-4 / 5.6e-4 at 0 rpm, 2.6e-3 / 1.0e-3 at 5000 rpm. The bounds are those figures rounded up: this
+#: test records how far the approximation is off (it fails if it gets worse), it does not make it good. At (0.8,
+#: 1.1) and speed it is no approximation of the plant at all: the reason the parametric loop only proposes plants
+#: and every verdict is the rebuilt plant's. Which fit is nearer the exact response is not yet resolved.
+EDDY_POLE_RTOL = {((0.8, 1.1), 0.0): 3e-2, ((0.8, 1.1), 5000.0): 0.6,
+                  ((1.2, 0.9), 0.0): 1e-3, ((1.2, 0.9), 5000.0): 3e-3}
+EDDY_DAMPING_ATOL = {((0.8, 1.1), 0.0): 1.1e-2, ((0.8, 1.1), 5000.0): 0.14,
+                     ((1.2, 0.9), 0.0): 1e-3, ((1.2, 0.9), 5000.0): 1.1e-3}
+
+
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="measured: the fixed-pole fit's loop differs from the refitted plant's by "
-                   "up to 2.7e-2 of |lambda| and 1e-2 in damping below 1 kHz at (0.8, 1.1), 2.6e-3 / 1e-3 at "
-                   "(1.2, 0.9); not yet resolved which fit is nearer the exact response")
 @pytest.mark.parametrize("ends", [(0.8, 1.1), (1.2, 0.9)])
 def test_eddy_corners_poles(setup, ends):
-    """Tilt datum corners whose fixed-pole fit meets the model's bounds: poles as the refitted plant's."""
+    """Tilt datum corners whose fixed-pole fit meets the model's bounds: poles within the documented error of the
+    refitted plant's."""
     unc, _model, ctrl, pl = setup
     x = _point(unc, **{"bearing.eddy.tilt.datum_phase_deg": ends[0], "bearing.eddy.tilt.datum_magnitude": ends[1]})
     at, ref = pl.at(x), _rebuilt(unc, ctrl, x)
@@ -137,7 +147,7 @@ def test_eddy_corners_poles(setup, ends):
         a, b = at.linearize(rpm * RPM), ref.linearize(rpm * RPM)
         rel, dz = _compare_poles(_poles_below(a), _poles_below(b))
         print(f"eddy corner {ends} {rpm:g} rpm: rel {rel:.2e}, dzeta {dz:.2e}")
-        assert rel < POLE_RTOL and dz < DAMPING_ATOL
+        assert rel < EDDY_POLE_RTOL[ends, rpm] and dz < EDDY_DAMPING_ATOL[ends, rpm]
 
 
 def test_eddy_fit_outside_bounds_refused(setup):

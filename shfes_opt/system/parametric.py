@@ -47,7 +47,11 @@ Approximate, with the errors measured on tuning/uncertainty.toml's box (numbers 
   (:func:`~shfes_opt.components.eddy.calibrate_fractional` in closed form), is a CasADi expression of the datum.
   The rebuilt plant refits the poles (and may choose another order). :meth:`ParametricLoop.at` measures each
   draw's fit against the drawn target on the check grid and refuses (:class:`FitBoundsError`) a draw whose fit
-  misses the model's bounds (``EddyFit.meets_bounds``), unless told otherwise.
+  misses the model's bounds (``EddyFit.meets_bounds``), unless told otherwise. Meeting the bounds is not enough:
+  at the tilt datum (phase x0.8, magnitude x1.1), whose fit meets them, the closed-loop poles below 1 kHz differ
+  from the refitted plant's by 2.7e-2 of |lambda| (1e-2 in damping) at 0 rpm and by 0.55 (0.13) at 5000 rpm
+  (``tests/test_parametric.py::test_eddy_corners_poles``). So the loop proposes plants; verdicts are the rebuilt
+  plant's.
 
 Everything else stays numeric. Only the model options flexible housing, fitted eddy, coil amplifier and filtered
 sensor are built (the model files' options); another option or a key this module does not know is refused.
