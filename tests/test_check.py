@@ -159,3 +159,44 @@ def test_analyze_and_simulate_run_a_controller_on_the_model_its_claims_name(tmp_
     assert simulate_main(["fullspeed", "--controller", near1_ctrl, "--duration", "0.002", "--out", str(out),
                           "--quiet", "--no-jit"]) == 0
     assert json.loads((out / "summary.json").read_text())["files"]["model"] == "models/shfes-100kwh-near1.toml"
+
+
+def test_a_robust_claim_checks_its_worst_plants_besides_its_model(tmp_path, capsys):
+    """Claims that hold over an uncertainty box name the worst plants found (``worst_plants``, model files next
+    to the controller); `shfes-check --claimed` checks each of them too. The MIMO reference at 5000 rpm passes
+    on the default plant and loses the near-1 housing's 264.9 Hz mode (test above): with the near-1 model as a
+    recorded worst plant the claim fails on that plant alone, and with a copy of the default model it passes."""
+    root = TUNING.parent / "models"
+    (tmp_path / "worst").mkdir()
+    (tmp_path / "worst" / "soft.toml").write_bytes((root / "shfes-100kwh-near1.toml").read_bytes())
+    (tmp_path / "worst" / "same.toml").write_bytes((root / "shfes-100kwh.toml").read_bytes())
+    box = 'uncertainty = "tuning/uncertainty.toml"\nbox_scale = 0.25\n'
+    failing = _with_claims(tmp_path, box + 'worst_plants = ["worst/same.toml", "worst/soft.toml"]\n')
+    assert check_main([str(failing), "--claimed", "--no-exact-eddy"]) == 1
+    out = capsys.readouterr().out
+    blocks = out.split(f"{failing}: ")[1:]
+    assert len(blocks) == 3                                    # the claimed model and both worst plants
+    verdicts = {re.search(r"on (\S+);", b).group(1): b.strip().splitlines()[-1] for b in blocks}
+    assert verdicts["models/shfes-100kwh.toml"] == "PASS"
+    assert verdicts[str(tmp_path / "worst" / "same.toml")] == "PASS"
+    assert verdicts[str(tmp_path / "worst" / "soft.toml")] == "FAIL" and "264.9 Hz" in out
+    passing = _with_claims(tmp_path, box + 'worst_plants = ["worst/same.toml"]\n')
+    assert check_main([str(passing), "--claimed", "--no-exact-eddy"]) == 0
+    assert capsys.readouterr().out.count("PASS") == 2
+    # --model replaces the claimed plant and the box's plants alike: one check
+    assert check_main([str(failing), "--claimed", "--no-exact-eddy", "--model", str(root / "shfes-100kwh.toml")]) == 0
+    assert capsys.readouterr().out.count("PASS") == 1
+
+
+@pytest.mark.parametrize("extra, key", [
+    ('box_scale = 0.5\n', "claims.box_scale"),                                   # a scale without its box
+    ('uncertainty = "tuning/uncertainty.toml"\nbox_scale = 1.5\n', "claims.box_scale"),
+    ('uncertainty = "tuning/uncertainty.toml"\nworst_plants = "worst/a.toml"\n', "claims.worst_plants"),
+    ('uncertainty = "tuning/uncertainty.toml"\nworst_plants = ["worst/missing.toml"]\n', "claims.worst_plants"),
+    ('uncertainty = 3\n', "claims.uncertainty"),
+])
+def test_a_bad_uncertainty_claim_is_one_line(tmp_path, capsys, extra, key):
+    path = _with_claims(tmp_path, extra)
+    assert check_main([str(path), "--claimed", "--no-exact-eddy"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(path) in err[0] and key in err[0], err

@@ -118,3 +118,32 @@ def test_the_command_writes_the_folder_and_exits_1_on_a_failing_draw(tmp_path, c
     assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()) == [
         "draws.csv", "failing/draw-2.toml", "report.json", "robust.png", "uncertainty.toml"]
     assert Path(out / "uncertainty.toml").read_bytes() == read_input_file(UNCERTAINTY)
+
+
+def test_a_robust_claim_names_the_box_its_draws_come_from(tmp_path, capsys):
+    """A controller whose claims name an uncertainty file and a box scale is drawn from that box, scaled about
+    nominal: each point is nominal + s (point of the whole box - nominal), the same draw index of the same seed
+    (uniform and truncated-normal ranges are both affine in their ends); an explicit box or scale replaces the
+    claims'."""
+    text = TARGET.read_text().replace("[claims]\n", '[claims]\nuncertainty = "tuning/uncertainty.toml"\n'
+                                                    "box_scale = 0.25\n", 1)
+    claimed = tmp_path / "controller.toml"
+    claimed.write_text(text)
+    band = {"from_rpm": 5000.0, "to_rpm": 5000.0}
+    r = monte_carlo(claimed, draws=2, seed=0, **band)
+    unc = load_uncertainty(UNCERTAINTY)
+    whole, nom = unc.sample(2, 0), unc.nominal()
+    np.testing.assert_allclose(np.array([d.x for d in r.draws]), nom + 0.25 * (whole - nom), rtol=1e-12, atol=1e-15)
+    summary = r.summary()
+    assert summary["box_scale"] == 0.25 and summary["box"].endswith("x0.25")
+    assert r.uncertainty.scale == 0.25 and r.uncertainty.scaled(0.5).scale == 0.125
+    full = monte_carlo(claimed, UNCERTAINTY, draws=1, seed=0, **band)          # the file given: its whole box
+    np.testing.assert_array_equal(full.draws[0].x, whole[0])
+    half = monte_carlo(claimed, draws=1, seed=0, box_scale=0.5, **band)
+    np.testing.assert_allclose(half.draws[0].x, nom + 0.5 * (whole[0] - nom), rtol=1e-12)
+    assert main([str(claimed), "--draws", "1", "--from", "5000", "--to", "5000", "--out", str(tmp_path / "o"),
+                 "--quiet"]) in (0, 1)
+    said = capsys.readouterr().out
+    assert "tuning/uncertainty.toml (box x0.25)" in said
+    assert main([str(claimed), "--draws", "1", "--box-scale", "0", "--out", str(tmp_path / "p")]) == 2
+    assert "--box-scale" in capsys.readouterr().err

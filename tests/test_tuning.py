@@ -198,6 +198,7 @@ class ToyProblem:
         self.k, self.w, self.above_level, self.above = k, w, above_level, set()
         self.spec = SimpleNamespace(peak_limit=3.0, gain_change_weight=w, max_iter=max_iter,
                                     goals=(MaxSensitivity(peak=3.0), MinDecay(rate_per_s=1.0)))
+        self.spec.design_goals = self.spec.goals
 
     def bounds(self):
         return np.array([-5.0, 1.0]), np.array([5.0, 3.0])
@@ -333,12 +334,44 @@ def test_cli_writes_a_controller_that_loads_back_to_the_same_poles(tmp_path, mod
     assert all(p.kind == "tuned" for p in ctrl.provenance if p.key in {provenance_key(v.name) for v in spec.variables})
 
 
+def test_a_design_margin_raises_the_nlps_floors_and_not_the_claims(tmp_path, model):
+    """``[goals] design_margin = m``: the NLP's damping and decay rows are those of floors x (1 + m), read
+    against the least damping and the rightmost oscillatory root of the loop's own dense eigenvalues; the
+    claims (spec_floors) keep the goals' floors."""
+    from shfes_opt.numerics.poles import oscillatory
+    from shfes_opt.tuning.claims import spec_floors
+    m = 0.3
+    goals = ALL_GOALS.replace("[goals.min_damping]", f"[goals]\ndesign_margin = {{ value = {m}, "
+                              'source = "designed: test" }\n[goals.min_damping]')
+    spec = load_spec(small_spec(tmp_path, '"tilt.d" = { lo = 0.5, hi = 2.0 }', goals))
+    plain = load_spec(small_spec(tmp_path, '"tilt.d" = { lo = 0.5, hi = 2.0 }', ALL_GOALS, name="plain"))
+    assert spec.design_margin == m and plain.design_margin == 0.0 and plain.design_goals == plain.goals
+    assert spec_floors(spec) == spec_floors(plain)
+    assert spec_floors(spec).min_damping == 0.005 and spec_floors(spec).min_decay_per_s == 0.5
+    prob = TuningProblem.build(spec, model)
+    g, _ = prob.evaluate(np.r_[np.zeros(prob.nx - 1), 3.0])
+    rows = dict(zip(prob.names, g))
+    lam = np.linalg.eigvals(prob.cases[0].cl.linearize(5000 * RPM, prob.theta0).A)
+    osc = oscillatory(lam) & (np.abs(lam) <= 2 * np.pi * 1000.0) & (np.abs(lam) > 0)
+    zeta = -lam[osc].real / np.abs(lam[osc])
+    floor = 0.005 * (1 + m)
+    exact = (floor - zeta.min()) / floor                      # KS is above the max by at most log(N)/rho
+    got = rows["nominal @ 5000 rpm: min_damping"]
+    assert exact <= got <= exact + np.log(zeta.size) / 40.0 + 1e-9
+    rate = 0.5 * (1 + m)
+    exact = (rate + lam[oscillatory(lam)].real.max()) / rate
+    got = rows["nominal @ 5000 rpm: min_decay"]
+    assert exact <= got <= exact + np.log(oscillatory(lam).sum()) / 40.0 + 1e-9
+
+
 @pytest.mark.parametrize("old, new, key", [
     ('"tilt.d" = { lo = 0.5, hi = 2.0 }', '"tilt.dd" = { lo = 0.5, hi = 2.0 }', "variables.tilt.dd"),
     ('"tilt.d" = { lo = 0.5, hi = 2.0 }', '"tilt.d" = { lo = 1.5, hi = 2.0 }', "variables.tilt.d"),
     ('peak = { value = 3.0', 'peak = { value = 0.5', "goals.max_sensitivity.peak"),
     ('rate_per_s = { value = 0.5', 'rate_per_s = { value = -1', "goals.min_decay.rate_per_s"),
     ('type = "max_sensitivity"', 'type = "min_voltage"', "objective.type"),
+    ('[goals.min_damping]', '[goals]\ndesign_margin = { value = -0.1, source = "designed: x" }\n'
+     '[goals.min_damping]', "goals.design_margin"),
 ])
 def test_bad_spec_is_refused_in_one_line(tmp_path, capsys, old, new, key):
     p = small_spec(tmp_path, FEW_VARIABLES, ALL_GOALS)

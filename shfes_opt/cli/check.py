@@ -3,7 +3,10 @@
 Exit status: 0 when every speed meets every floor, 1 with a table of the speeds and quantities that fall short, 2 on
 a bad file or argument, 3 when the model could not be evaluated. With ``--claimed`` the range and floors come from
 the controller file's ``[claims]`` table (what the file says it passes); CI runs that on every committed controller
-that has one. The plant is the model the claims name, with or without ``--claimed`` (``--model`` overrides).
+that has one. The plant is the model the claims name, with or without ``--claimed`` (``--model`` overrides). A
+robust result's claims also name the uncertainty box they hold over and the worst plants its search found
+(``worst_plants``, model files next to the controller): with ``--claimed`` (and no ``--model``) each of those is
+checked too, over the same range with the same floors.
 
 The command is a shell over :func:`shfes_opt.check`.
 """
@@ -11,8 +14,10 @@ The command is a shell over :func:`shfes_opt.check`.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
+from pathlib import Path
 
 from shfes_opt.cli import (
     MAX_GRID_POINTS,
@@ -107,6 +112,14 @@ def _main(args) -> int:
                     else "--to (default)", hi, rated)
         check_grid(f"{path}: range", lo, hi, args.step)
         plans.append((plan, name))
+        if args.claimed and args.model is None:
+            # a robust result's claims hold over a box: its recorded worst plants are checked besides its model
+            for wp in claims.get("worst_plants", ()):
+                wfile = Path(path).parent / wp
+                if not wfile.is_file():
+                    raise UsageError(f"{path}: claims.worst_plants: {wp}: no such model file next to it")
+                rated_rpm(model_of(str(wfile)))
+                plans.append((dataclasses.replace(plan, model_file=str(wfile)), str(wfile)))
     plants = {name: build_plant_checked(model) for name, model in models.items()}
     status = 0
     for plan, name in plans:

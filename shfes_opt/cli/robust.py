@@ -1,6 +1,7 @@
 """``shfes-robust``: a Monte Carlo certificate of a controller or gain schedule over the plant's uncertainty.
 
-Draws N plants from an uncertainty file (default: the shipped tuning/uncertainty.toml; seed S, PCG64) and checks
+Draws N plants from an uncertainty file (default: the box FILE's claims name, a robust result's, with their
+``box_scale``; else the shipped tuning/uncertainty.toml; seed S, PCG64) and checks
 the controller or schedule FILE on each over its claimed range with its claimed floors (``shfes-check --claimed``:
 fitted and exact eddy response, every 10 rpm). A draw the model loader refuses (e.g. one that breaks Ip <= 2 It)
 is counted apart, never as a failure. Writes ``report.json`` (counts, the fractions stable and meeting each floor,
@@ -42,6 +43,7 @@ from shfes_opt.workflows.robust import (
     MAX_DRAWS,
     monte_carlo,
     plan_draws,
+    resolve_box,
 )
 
 
@@ -53,8 +55,12 @@ def _parser() -> argparse.ArgumentParser:
     where = p.add_mutually_exclusive_group()
     where.add_argument("--jobs", type=int, default=1, help="processes on this machine (default 1)")
     where.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address, e.g. tcp://host:8786")
-    p.add_argument("--uncertainty", default=str(DEFAULT_UNCERTAINTY),
-                   help=f"uncertainty file (default: the shipped {record_name(DEFAULT_UNCERTAINTY)})")
+    p.add_argument("--uncertainty",
+                   help="uncertainty file (default: the one FILE's claims name, else the shipped "
+                        f"{record_name(DEFAULT_UNCERTAINTY)})")
+    p.add_argument("--box-scale", type=float, metavar="S",
+                   help="draw from the box scaled by S about its nominal point, 0 < S <= 1 (default: the claims' "
+                        "scale when the box is the claims', else 1)")
     p.add_argument("--from", dest="from_rpm", type=float, help="lowest speed [rpm] (default: the claims')")
     p.add_argument("--to", dest="to_rpm", type=float, help="highest speed [rpm] (default: the claims')")
     p.add_argument("--step", type=float, default=10.0, help="sweep step [rpm], at most 10 (default 10)")
@@ -80,9 +86,14 @@ def _main(args) -> int:
         raise UsageError(f"--step = {args.step!r}: must be in (0, 10] rpm (the check sweeps densely)")
     if args.scheduler is not None and importlib.util.find_spec("distributed") is None:
         raise UsageError("--scheduler needs Dask: pip install 'shfes-opt[dask]'")
-    check_box_range(args.file, args.uncertainty, args.from_rpm, args.to_rpm, args.step)
-    with locked_out_folder(args.out) as out, stage(f"checking {args.draws} draws of {args.uncertainty}"):
-        r = monte_carlo(args.file, args.uncertainty, args.draws, args.seed, from_rpm=args.from_rpm,
+    if args.box_scale is not None and not (math.isfinite(args.box_scale) and 0 < args.box_scale <= 1):
+        raise UsageError(f"--box-scale = {args.box_scale!r}: must be in (0, 1]")
+    check_input_file(args.file)
+    uncertainty, scale = resolve_box(args.file, args.uncertainty, args.box_scale)
+    check_box_range(args.file, uncertainty, args.from_rpm, args.to_rpm, args.step)
+    box = record_name(uncertainty) + ("" if scale == 1 else f" x{scale:g}")
+    with locked_out_folder(args.out) as out, stage(f"checking {args.draws} draws of {box}"):
+        r = monte_carlo(args.file, uncertainty, args.draws, args.seed, box_scale=scale, from_rpm=args.from_rpm,
                         to_rpm=args.to_rpm, step_rpm=args.step, jobs=args.jobs, scheduler=args.scheduler,
                         progress=not args.quiet)
         write_folder(out, r.files())
@@ -91,7 +102,8 @@ def _main(args) -> int:
     floors = ", ".join(f"{f} {frac[f]:.1%}" for f in r.floors.checks)
     bound = s["failure_probability_upper_95"]
     print(f"shfes-robust: {s['checked']} of {s['draws']} draws checked ({s['refused']} refused) from "
-          f"{s['uncertainty']}, seed {r.seed}, {r.from_rpm:g}..{r.to_rpm:g} rpm every {r.step_rpm:g} "
+          f"{s['uncertainty']}{'' if scale == 1 else f' (box x{scale:g})'}, seed {r.seed}, "
+          f"{r.from_rpm:g}..{r.to_rpm:g} rpm every {r.step_rpm:g} "
           f"({'claimed floors' if r.claimed else 'default floors'}: {r.floors.describe()}); "
           f"{s['checked'] - s['failed']} pass; stable {frac['stable_fitted']:.1%} (fitted), "
           f"{frac['stable_exact']:.1%} (exact eddy); {floors}; failure probability <= "

@@ -20,6 +20,7 @@ The command is a shell over :func:`shfes_opt.workflows.worstcase.worst_case`.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 from shfes_opt.cli import (
@@ -31,17 +32,22 @@ from shfes_opt.cli import (
 )
 from shfes_opt.cli.robust import check_box_range
 from shfes_opt.inputs.data import record_name
+from shfes_opt.inputs.uncertainty import load_uncertainty
 from shfes_opt.output.files import locked_out_folder, write_folder
 from shfes_opt.tuning.spec import load_spec
-from shfes_opt.workflows.robust import DEFAULT_UNCERTAINTY
+from shfes_opt.workflows.robust import DEFAULT_UNCERTAINTY, resolve_box
 from shfes_opt.workflows.worstcase import default_spec, largest_box, worst_case
 
 
 def _parser() -> argparse.ArgumentParser:
     p = Parser(prog="shfes-worst", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("file", metavar="FILE", help="controller file (TOML) or gain schedule (schedule.json)")
-    p.add_argument("--uncertainty", default=str(DEFAULT_UNCERTAINTY),
-                   help=f"uncertainty file (default: the shipped {record_name(DEFAULT_UNCERTAINTY)})")
+    p.add_argument("--uncertainty",
+                   help="uncertainty file (default: the one FILE's claims name, else the shipped "
+                        f"{record_name(DEFAULT_UNCERTAINTY)})")
+    p.add_argument("--box-scale", type=float, metavar="S",
+                   help="search the box scaled by S about its nominal point, 0 < S <= 1 (default: the claims' "
+                        "scale when the box is the claims', else 1)")
     p.add_argument("--spec", help="tuning spec whose goals are searched (default: tuning/full-speed.toml for a "
                                   "controller, tuning/schedule.toml for a schedule)")
     p.add_argument("--from", dest="from_rpm", type=float, help="lowest speed [rpm] (default: the claims')")
@@ -62,7 +68,12 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(args) -> int:
+    if args.box_scale is not None and not (math.isfinite(args.box_scale) and 0 < args.box_scale <= 1):
+        raise UsageError(f"--box-scale = {args.box_scale!r}: must be in (0, 1]")
+    check_input_file(args.file)
+    args.uncertainty, scale = resolve_box(args.file, args.uncertainty, args.box_scale)
     check_box_range(args.file, args.uncertainty, args.from_rpm, args.to_rpm, 10.0)
+    box = load_uncertainty(args.uncertainty).scaled(scale)
     if args.spec is not None:
         check_input_file(args.spec)
     if args.largest_box is not None:
@@ -71,6 +82,8 @@ def _main(args) -> int:
         if args.largest_box not in rows:
             raise UsageError(f"--largest-box = {args.largest_box!r}: not a goal row of {record_name(spec.path)} "
                              f"({', '.join(rows)})")
+        if scale != 1:
+            raise UsageError("--largest-box bisects the scale of the whole box: give no --box-scale")
         with locked_out_folder(args.out) as out, stage(f"bisecting {args.uncertainty} for {args.largest_box}"):
             b = largest_box(args.file, args.largest_box, args.uncertainty, spec, from_rpm=args.from_rpm,
                             to_rpm=args.to_rpm)
@@ -82,12 +95,13 @@ def _main(args) -> int:
               f"{'n/a' if b.failed is None else f'{b.failed:g}'} (as far as searched: an upper bound); wrote {out}")
         return 0
     with locked_out_folder(args.out) as out, stage(f"searching {args.uncertainty} for the worst plants"):
-        r = worst_case(args.file, args.uncertainty, args.spec, from_rpm=args.from_rpm, to_rpm=args.to_rpm,
+        r = worst_case(args.file, box, args.spec, from_rpm=args.from_rpm, to_rpm=args.to_rpm,
                        progress=not args.quiet)
         write_folder(out, r.files())
     failing = [row for row in r.rows if row.value > 0]
     print(f"shfes-worst: {len(r.rows)} goal rows of {record_name(r.spec.path)} searched over "
-          f"{record_name(r.uncertainty.path)} ({len(r.uncertainty.keys)} parameters), {r.plan.from_rpm:g}.."
+          f"{r.uncertainty.name} ({record_name(r.uncertainty.path)}, {len(r.uncertainty.keys)} parameters), "
+          f"{r.plan.from_rpm:g}.."
           f"{r.plan.to_rpm:g} rpm; {r.evaluations} evaluations in {r.search_s:.1f} s; "
           f"{len(r.rows) - len(failing)} rows met at the worst plant found (a lower bound on the worst case); "
           f"{sum(1 for v in r.verified if v.passed)} of {len(r.verified)} worst plants pass the check; "

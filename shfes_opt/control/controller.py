@@ -324,8 +324,38 @@ def _read_claims(cs: Section) -> dict[str, Any]:
         claims["dac_headroom"] = cs.bare_number("dac_headroom", nonnegative=True, hi=0.99)
     if cs.has("model"):
         claims["model"] = claimed_model(cs.string("model"), lambda reason: cs.error("model", cs.raw("model"), reason))
+    claims.update(read_uncertainty_claims(cs.has, cs.raw, cs.error))
     cs.done()
     return claims
+
+
+def read_uncertainty_claims(has: Callable[[str], bool], raw: Callable[[str], Any],
+                            error: Callable[[str, Any, str], Exception]) -> dict[str, Any]:
+    """The claims' uncertainty (a robust result's, issue 17): ``uncertainty`` the uncertainty file the claims hold
+    over (a name relative to the data root), ``box_scale`` the scale of its box about nominal (0 < s <= 1, default
+    1) and ``worst_plants`` the model files of the worst plants its search found (relative to the claiming file's
+    folder), which ``shfes-check --claimed`` checks besides the claimed model. A file without ``uncertainty``
+    claims one plant, its ``model``."""
+    if not has("uncertainty"):
+        for key in ("box_scale", "worst_plants"):
+            if has(key):
+                raise error(key, raw(key), "needs claims.uncertainty (the box it belongs to)")
+        return {}
+    name = raw("uncertainty")
+    if not isinstance(name, str) or not name:
+        raise error("uncertainty", name, "expected the name of an uncertainty file (relative to the data root)")
+    out: dict[str, Any] = {"uncertainty": name, "box_scale": 1.0, "worst_plants": ()}
+    if has("box_scale"):
+        s = raw("box_scale")
+        if isinstance(s, bool) or not isinstance(s, (int, float)) or not 0 < s <= 1:
+            raise error("box_scale", s, "must be a number in (0, 1]")
+        out["box_scale"] = float(s)
+    if has("worst_plants"):
+        w = raw("worst_plants")
+        if not isinstance(w, list) or any(not isinstance(f, str) or not f for f in w):
+            raise error("worst_plants", w, "expected a list of model file names (relative to this file's folder)")
+        out["worst_plants"] = tuple(w)
+    return out
 
 
 def sensor_scaling(sensor_gains: np.ndarray) -> np.ndarray:

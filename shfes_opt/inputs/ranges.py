@@ -214,6 +214,7 @@ SPEC_RANGES = RangeTable("spec", {
     "goals.max_sensitivity.peak": (1.0, 100.0, "|S| is at least 1 somewhere (Bode); ISO 14839-3 zone D starts "
                                                "at 5, 100 is no design goal"),
     "goals.amplifier_headroom.headroom": (0.0, 0.99, "a fraction of each amplifier limit kept free"),
+    "goals.design_margin": (0.0, 1.0, "the NLP's floors at most twice the goals' (a design margin, not a goal)"),
     "robust.box_scale": (1e-3, 1.0, "a fraction of the uncertainty file's box about its nominal point"),
     "robust.rounds": (1, 20, "rounds of tune-and-search; each one a multi-plant tune, minutes"),
     # [variables]: lo, hi are factors of the start value (log scaling) or absolute bounds (linear = unit);

@@ -137,6 +137,7 @@ class Uncertainty:
     model: str                                   #: the model file it varies, as named in the file
     parameters: tuple[UncertainParameter, ...]
     provenance: tuple[Provenance, ...] = ()      #: every number read, with its source (``parameters.<key>.lo``)
+    scale: float = 1.0                           #: the file's box scaled by this about nominal (:meth:`scaled`)
 
     @property
     def keys(self) -> tuple[str, ...]:
@@ -161,7 +162,8 @@ class Uncertainty:
     def scaled(self, scale: float) -> Uncertainty:
         """The box shrunk (or kept, ``scale`` 1) about its nominal point: each range ``nominal + scale (lo -
         nominal)`` to ``nominal + scale (hi - nominal)``, same kinds and distributions; named ``<name> x<scale>``
-        so that draws and reports say which box they came from (the file on disk is the whole box)."""
+        so that draws and reports say which box they came from (the file on disk is the whole box); ``scale``
+        records the product of the scalings from the file's box."""
         if not 0.0 < float(scale) <= 1.0:
             raise ValueError(f"scaled: scale = {scale!r}: must be in (0, 1]")
         s = float(scale)
@@ -169,7 +171,11 @@ class Uncertainty:
                                            hi=q.nominal + s * (q.hi - q.nominal),
                                            source=f"{q.source} (the box scaled by {s:g} about nominal)")
                        for q in self.parameters)
-        return dataclasses.replace(self, name=f"{self.name} x{s:g}", parameters=params)
+        if s == 1.0:
+            return self
+        base = self.name.removesuffix(f" x{self.scale:g}")
+        return dataclasses.replace(self, name=f"{base} x{s * self.scale:g}", parameters=params,
+                                   scale=s * self.scale)
 
     def corners(self, keys: tuple[str, ...] | list[str] | None = None) -> np.ndarray:
         """The vertices of the box, as factors and offsets, shape (2^q, p).

@@ -73,7 +73,7 @@ class TuningProblem:
         names = spec.start.parameter_names()
         free = np.array([names.index(v.name) for v in spec.variables])
         prob = cls(spec, cases, spec.start.pack(), free)
-        prob.names = [f"{s.label}: {n}" for s in cases for g in spec.goals for n in g.names()]
+        prob.names = [f"{s.label}: {n}" for s in cases for g in spec.design_goals for n in g.names()]
         return prob
 
     def retarget(self, speeds_rpm: tuple[float, ...], theta0: np.ndarray) -> "TuningProblem":
@@ -86,7 +86,7 @@ class TuningProblem:
                      for label, (cl, deriv) in loops.items() for rpm in speeds_rpm]
         spec = dataclasses.replace(self.spec, speeds_rpm=tuple(speeds_rpm))
         prob = TuningProblem(spec, cases, np.asarray(theta0, float).copy(), self.free, theta_ref=self.ref)
-        prob.names = [f"{s.label}: {n}" for s in cases for g in spec.goals for n in g.names()]
+        prob.names = [f"{s.label}: {n}" for s in cases for g in spec.design_goals for n in g.names()]
         return prob
 
     # ---- variables --------------------------------------------------------------------------------------
@@ -134,7 +134,7 @@ class TuningProblem:
         vals, jacs = [], []
         for sc in self.cases:
             ev = case_eval(sc, th)
-            for goal in self.spec.goals:
+            for goal in self.spec.design_goals:
                 v, g = goal.evaluate(ev)
                 jz = g[:, self.free] * dz[None, :]
                 jt = np.zeros((v.size, 1))
@@ -387,6 +387,6 @@ def sens_mask(prob: TuningProblem) -> np.ndarray:
     """Which constraint rows are sensitivity epigraph rows."""
     rows = []
     for _ in prob.cases:
-        for goal in prob.spec.goals:
+        for goal in prob.spec.design_goals:
             rows += [isinstance(goal, MaxSensitivity)] * len(goal.names())
     return np.array(rows)

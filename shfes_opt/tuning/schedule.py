@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shfes_opt.control.controller import Controller, claimed_model, load_controller
+from shfes_opt.control.controller import Controller, claimed_model, load_controller, read_uncertainty_claims
 from shfes_opt.inputs.data import record_name
 from shfes_opt.inputs.params import FILE_KEY, InputError, read_input_file
 
@@ -99,6 +99,8 @@ def load_schedule(path: str | Path) -> GainSchedule:
         raise InputError(p, "claims", claims, "must be a table")
     if "model" in claims:
         claimed_model(claims["model"], lambda reason: InputError(p, "claims.model", claims["model"], reason))
+    claims = {**claims, **read_uncertainty_claims(claims.__contains__, claims.get,
+                                                  lambda k, v, reason: InputError(p, f"claims.{k}", v, reason))}
     return GainSchedule.from_designs(structure, speeds, thetas, {k: v for k, v in data.items()
                                                                  if k in ("spec", "spec_sha256", "model_sha256",
                                                                           "claims")})

@@ -129,6 +129,26 @@ class TuningSpec:
     uncertainty: str | None = None
     box_scale: float = 1.0
     robust_rounds: int = 3
+    #: ``[goals] design_margin``: the NLP's damping floors and decay rate are the goals' times (1 + margin); the
+    #: claims, the re-verification and the worst-case search keep the goals' own (:attr:`design_goals`)
+    design_margin: float = 0.0
+
+    @property
+    def design_goals(self) -> tuple[Goal, ...]:
+        """The goals the NLP holds its iterates to: :attr:`goals` with the damping floors (structural and
+        rigid-body) and the decay rate raised by ``design_margin``, so that plants the NLP never saw have that
+        much to lose before the goals themselves fail. The goals, not these, are what a result claims."""
+        m = self.design_margin
+        if m == 0:
+            return self.goals
+        out = []
+        for g in self.goals:
+            if isinstance(g, MinDamping):
+                g = dataclasses.replace(g, floor=g.floor * (1 + m), rigid_floor=g.rigid_floor * (1 + m))
+            elif isinstance(g, MinDecay):
+                g = dataclasses.replace(g, rate_per_s=g.rate_per_s * (1 + m))
+            out.append(g)
+        return tuple(out)
 
     @property
     def corners(self) -> tuple[PlantVariant, ...]:
@@ -253,6 +273,7 @@ def load_spec(path: str | Path, start: str | Path | None = None) -> TuningSpec:
         rb.done()
 
     gs = top.section("goals")
+    margin = gs.number("design_margin", nonnegative=True, hi=1.0) if gs.has("design_margin") else 0.0
     goals: list[Goal] = []
     if gs.has("min_damping"):
         s = gs.section("min_damping")
@@ -279,8 +300,10 @@ def load_spec(path: str | Path, start: str | Path | None = None) -> TuningSpec:
         raise InputError(path, "goals.max_sensitivity", None, "the objective needs the max_sensitivity goal")
     top.done()
     return TuningSpec(name=name, description=description, path=str(path), sha256=digest, start=start,
-                      speeds_rpm=speeds_around(design, spread), spread=spread, plants=tuple(plants), variables=variables,
+                      speeds_rpm=speeds_around(design, spread), spread=spread, plants=tuple(plants),
+                      variables=variables,
                       goals=tuple(goals), peak_limit=peak, gain_change_weight=weight, max_iter=int(max_iter),
                       neighbour_max_iter=int(neighbour_iter),
                       provenance=tuple(record), start_low=chain_starts.get("start_low"),
-                      start_high=chain_starts.get("start_high"), plant_scale=scale, **robust)
+                      start_high=chain_starts.get("start_high"), plant_scale=scale, design_margin=float(margin),
+                      **robust)

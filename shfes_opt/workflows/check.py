@@ -88,6 +88,11 @@ def plan_check(target: Controller | GainSchedule | PathLike, from_rpm: float | N
                      float(get(to_rpm, "to_rpm", DEFAULT_RANGE_RPM[1])), float(step_rpm), floors, claimed)
 
 
+def claims_of(target: Controller | GainSchedule | PathLike) -> dict:
+    """What a controller, a schedule or such a file claims (its ``[claims]``; empty when it claims nothing)."""
+    return dict(_target(target)[0].claims)
+
+
 def _target(target) -> tuple[Controller, Callable | None]:
     """A controller (its own gains) or a gain schedule (its structure, with the schedule's claims and path, and
     the interpolated gains at each speed)."""
@@ -222,4 +227,4 @@ def check(target: Controller | GainSchedule | PathLike, from_rpm: float | None =
     return run_check(plan, as_model(plan.model_file))
 
 
-__all__ = ["CheckPlan", "CheckReport", "NoClaims", "check", "plan_check", "run_check"]
+__all__ = ["CheckPlan", "CheckReport", "NoClaims", "check", "claims_of", "plan_check", "run_check"]

@@ -33,7 +33,7 @@ from tqdm import tqdm
 
 from shfes_opt.analysis.check import Floors
 from shfes_opt.control.controller import Controller
-from shfes_opt.inputs.data import DATA, record_name
+from shfes_opt.inputs.data import DATA, named_file, record_name
 from shfes_opt.inputs.params import read_input_file
 from shfes_opt.inputs.uncertainty import DrawError, Uncertainty, load_uncertainty
 from shfes_opt.numerics.iso14839 import zone_limit
@@ -44,7 +44,7 @@ from shfes_opt.output.files import (
     png_bytes,
 )
 from shfes_opt.tuning.schedule import GainSchedule
-from shfes_opt.workflows.check import CheckPlan, NoClaims, plan_check, run_check
+from shfes_opt.workflows.check import CheckPlan, NoClaims, claims_of, plan_check, run_check
 from shfes_opt.workflows.common import PathLike, Result
 
 #: The shipped uncertainty box (``tuning/uncertainty.toml``).
@@ -112,13 +112,14 @@ def label(index: int, seed: int) -> str:
 
 
 def check_draw(target: Controller | GainSchedule | str, uncertainty: str, index: int, x: tuple[float, ...],
-               seed: int, from_rpm: float | None, to_rpm: float | None, step_rpm: float, claimed: bool) -> Draw:
+               seed: int, from_rpm: float | None, to_rpm: float | None, step_rpm: float, claimed: bool,
+               box_scale: float = 1.0) -> Draw:
     """Check one draw: the uncertainty file's model at point ``x`` and the check of ``target`` on it.
 
     A plain function of plain data, run as it is in this process, in a process pool or on a Dask worker: it
     reloads the uncertainty file and the target and builds the plant (BLAS on one thread).
     """
-    unc = load_uncertainty(uncertainty)
+    unc = load_uncertainty(uncertainty).scaled(box_scale)
     try:
         model = unc.apply(unc.model_path(), np.asarray(x, float), label(index, seed))
     except DrawError as exc:
@@ -212,6 +213,7 @@ class MonteCarloResult(Result):
                  **{f: (lambda d, f=f: d.met[f]) for f in self.floors.checks}, "all": lambda d: d.passed}
         return {"controller": self.target, "file": self.target_file, "schedule": self.schedule,
                 "uncertainty": record_name(self.uncertainty.path), "uncertainty_sha256": self.uncertainty.sha256,
+                "box": self.uncertainty.name, "box_scale": self.uncertainty.scale,
                 "model": self.uncertainty.model, "parameters": list(self.uncertainty.keys), "seed": self.seed,
                 "from_rpm": self.from_rpm, "to_rpm": self.to_rpm, "step_rpm": self.step_rpm,
                 "floors": self.floors.describe(), "claimed": self.claimed,
@@ -275,6 +277,22 @@ class MonteCarloResult(Result):
         return {"robust.png": fig}
 
 
+def resolve_box(target: Controller | GainSchedule | PathLike, uncertainty: PathLike | None,
+                box_scale: float | None, *, claimed: bool = True) -> tuple[str, float]:
+    """The uncertainty file and box scale a run over a box draws from: ``uncertainty`` as given, else (with
+    ``claimed``) the one the target's claims name, else the shipped one; ``box_scale`` as given, else the
+    claims' where the file is the claims', else 1."""
+    claims = claims_of(target) if claimed and uncertainty is None else {}
+    if "uncertainty" in claims:
+        path, scale = str(named_file(claims["uncertainty"])), claims["box_scale"]
+    else:
+        path, scale = str(uncertainty if uncertainty is not None else DEFAULT_UNCERTAINTY), 1.0
+    scale = float(scale if box_scale is None else box_scale)
+    if not 0.0 < scale <= 1.0:
+        raise ValueError(f"box_scale = {box_scale!r}: must be in (0, 1]")
+    return path, scale
+
+
 def plan_draws(target: Controller | GainSchedule | PathLike, uncertainty: Uncertainty, from_rpm: float | None,
                to_rpm: float | None, step_rpm: float, *, claimed: bool = True) -> tuple[CheckPlan, bool]:
     """The check every draw runs, on the uncertainty's nominal model: the target's claimed range and floors when
@@ -289,10 +307,10 @@ def plan_draws(target: Controller | GainSchedule | PathLike, uncertainty: Uncert
 
 
 @single_blas_thread()
-def monte_carlo(target: Controller | GainSchedule | PathLike, uncertainty: PathLike = DEFAULT_UNCERTAINTY,
-                draws: int = 100, seed: int = 0, *, from_rpm: float | None = None, to_rpm: float | None = None,
-                step_rpm: float = 10.0, claimed: bool = True, jobs: int = 1, scheduler: Any = None,
-                progress: bool = False) -> MonteCarloResult:
+def monte_carlo(target: Controller | GainSchedule | PathLike, uncertainty: PathLike | None = None,
+                draws: int = 100, seed: int = 0, *, box_scale: float | None = None, from_rpm: float | None = None,
+                to_rpm: float | None = None, step_rpm: float = 10.0, claimed: bool = True, jobs: int = 1,
+                scheduler: Any = None, progress: bool = False) -> MonteCarloResult:
     """Check a controller or schedule on ``draws`` random plants of an uncertainty box.
 
     A draw costs a plant build and a check: the plant is rebuilt per draw from the drawn model file (measured,
@@ -303,9 +321,13 @@ def monte_carlo(target: Controller | GainSchedule | PathLike, uncertainty: PathL
     ----------
     target : Controller, GainSchedule or path
         A controller, a schedule, a controller file (TOML) or a ``schedule.json``.
-    uncertainty : path
-        The uncertainty file (default: the shipped ``tuning/uncertainty.toml``); its ``[base] model`` is the
-        plant every draw varies (it replaces the model the target's claims name).
+    uncertainty : path, optional
+        The uncertainty file (default: the one the target's claims name, with ``claimed``, else the shipped
+        ``tuning/uncertainty.toml``); its ``[base] model`` is the plant every draw varies (it replaces the model
+        the target's claims name).
+    box_scale : float, optional
+        Draw from the file's box scaled by this about its nominal point, (0, 1] (default: the claims' scale when
+        the box is the claims', else 1).
     draws : int
         Number of draws n [-], 1..100000: rows 0..n-1 of ``Uncertainty.sample(n, seed)``.
     seed : int
@@ -336,16 +358,16 @@ def monte_carlo(target: Controller | GainSchedule | PathLike, uncertainty: PathL
     if scheduler is not None and jobs != 1:
         raise ValueError("jobs and scheduler: give one (a process pool here, or a Dask cluster)")
     t0 = time.perf_counter()
-    unc_path = str(uncertainty)
+    ref = str(target) if isinstance(target, (str, Path)) else target
+    unc_path, scale = resolve_box(ref, uncertainty, box_scale, claimed=claimed)
     unc_bytes = read_input_file(unc_path)
-    unc = load_uncertainty(unc_path)
+    unc = load_uncertainty(unc_path).scaled(scale)
     model_text = read_input_file(unc.model_path()).decode("utf-8")
     points = unc.sample(int(draws), int(seed))
-    ref = str(target) if isinstance(target, (str, Path)) else target
     plan, claimed = plan_draws(ref, unc, from_rpm, to_rpm, step_rpm, claimed=claimed)
     controller, theta = plan.controller, plan.theta
     args = [(ref, unc_path, i, tuple(float(v) for v in points[i]), int(seed), plan.from_rpm, plan.to_rpm,
-             plan.step_rpm, claimed) for i in range(int(draws))]
+             plan.step_rpm, claimed, scale) for i in range(int(draws))]
     bar = tqdm(total=len(args), unit="draw", desc="checking draws", disable=not progress, file=sys.stderr,
                leave=False)
     try:
@@ -393,4 +415,4 @@ def _on_dask(scheduler: Any, args: list[tuple], bar) -> tuple[list[Draw], str]:
 
 
 __all__ = ["DEFAULT_UNCERTAINTY", "Draw", "MonteCarloResult", "check_draw", "clopper_pearson_upper", "label",
-           "monte_carlo", "plan_draws"]
+           "monte_carlo", "plan_draws", "resolve_box"]

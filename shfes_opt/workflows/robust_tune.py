@@ -24,8 +24,9 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from shfes_opt.inputs.data import DEFAULT_SPEC
+from shfes_opt.inputs.data import DEFAULT_SPEC, record_name
 from shfes_opt.inputs.model import ModelParams, load_model
+from shfes_opt.inputs.params import read_input_file
 from shfes_opt.inputs.uncertainty import Uncertainty, load_uncertainty
 from shfes_opt.numerics.parallel import single_blas_thread
 from shfes_opt.output.files import json_bytes
@@ -112,16 +113,26 @@ class RobustTuneResult(Result):
             {"reason": "rounds exhausted with violating plants",
              "violations": [{"row": n, "value": v, "speed_rpm": s, "x": dict(zip(self.uncertainty.keys, x))}
                             for n, v, s, x in last.violations]})
-        return {"robust_as_far_as_searched": self.robust, "uncertainty": self.uncertainty.name,
+        return {"robust_as_far_as_searched": self.robust, "uncertainty": record_name(self.uncertainty.path),
+                "box": self.uncertainty.name, "box_scale": self.uncertainty.scale,
                 "rounds": [r.to_dict() for r in self.rounds], "stopped": stop,
                 "note": "the search gives lower bounds on the worst case; the Monte Carlo is the certificate"}
 
     def files(self) -> dict[str, bytes]:
-        """The last round's tune folder and ``robust.json``; :class:`NotMet` unless :attr:`robust`."""
+        """The last round's tune folder, its controller claiming the box (``uncertainty``, ``box_scale``) and the
+        worst plants its search found (``worst_plants``: ``worst/<row>.toml``, written here, which
+        ``shfes-check --claimed`` checks), the uncertainty file and ``robust.json``; :class:`NotMet` unless
+        :attr:`robust`."""
         if not self.robust:
             raise NotMet(f"robust tuning over {self.uncertainty.name}: not robust as far as searched "
                          f"({len(self.rounds)} rounds); nothing to save")
-        return {**self.rounds[-1].tune.files(), "robust.json": json_bytes(self.summary())}
+        last = self.rounds[-1]
+        worst = last.search.models()
+        tune = dataclasses.replace(last.tune, extra_claims={
+            "uncertainty": record_name(self.uncertainty.path), "box_scale": float(self.uncertainty.scale),
+            "worst_plants": sorted(worst)})
+        return {**tune.files(), **worst, "uncertainty.toml": read_input_file(self.uncertainty.path),
+                "robust.json": json_bytes(self.summary())}
 
     def plot(self) -> dict[str, Any]:
         """The last round's tune's figures; :class:`NotMet` unless :attr:`robust`."""
@@ -145,8 +156,7 @@ def robust_tune(speed_rpm: float | None = None, *, spec: TuningSpec | PathLike =
     elif uncertainty is not None:
         unc = load_uncertainty(str(uncertainty))
     elif base.uncertainty is not None:
-        unc = load_uncertainty(base.uncertainty)
-        unc = unc.scaled(base.box_scale) if base.box_scale < 1.0 else unc
+        unc = load_uncertainty(base.uncertainty).scaled(base.box_scale)
     else:
         unc = load_uncertainty(DEFAULT_UNCERTAINTY)
     rounds = (base.robust_rounds if base.uncertainty is not None else ROUNDS) if rounds is None else rounds

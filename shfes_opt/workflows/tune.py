@@ -61,6 +61,8 @@ class TuneResult(Result):
     before: dict | None = field(default=None, repr=False)
     after: dict | None = field(default=None, repr=False)
     loops: tuple[ClosedLoop, ClosedLoop] | None = field(default=None, repr=False)
+    #: claims beyond the band, floors and model (a robust result's uncertainty box and worst plants)
+    extra_claims: dict = field(default_factory=dict, repr=False)
 
     # ---- the verdict ------------------------------------------------------------------------------------------
     @property
@@ -93,9 +95,9 @@ class TuneResult(Result):
 
     @property
     def claims(self) -> dict:
-        """The ``[claims]`` of the tuned controller: the band, the floors, the model."""
+        """The ``[claims]`` of the tuned controller: the band, the floors, the model (and any extra claims)."""
         lo, hi = self.band_rpm
-        return claims(self.model, self.floors or spec_floors(self.spec), lo, hi)
+        return {**claims(self.model, self.floors or spec_floors(self.spec), lo, hi), **self.extra_claims}
 
     # ---- files ------------------------------------------------------------------------------------------------
     def summary(self) -> dict:
@@ -109,7 +111,8 @@ class TuneResult(Result):
         return {"spec": spec.name, "spec_sha256": spec.sha256, "start_controller": spec.start.name,
                 "start_controller_sha256": spec.start.sha256, "model": self.model.name,
                 "model_sha256": self.model.sha256, "design_speed_rpm": self.design_rpm,
-                "speeds_rpm": list(spec.speeds_rpm), "plants": {p.label: p.factors for p in spec.plants},
+                "speeds_rpm": list(spec.speeds_rpm), "design_margin": spec.design_margin,
+                "plants": {p.label: p.factors for p in spec.plants},
                 "variables": {v.name: float(x) for v, x in zip(spec.variables, res.theta[self.problem.free])},
                 "status": res.status, "success": res.success, "returned": res.returned,
                 "iterations": res.iterations, "guarded_points": res.guarded_points, "wall_s": res.wall_s,

@@ -105,7 +105,8 @@ class WorstCaseResult(Result):
         return {
             "controller": self.target, "file": self.target_file, "schedule": self.schedule,
             "uncertainty": record_name(self.uncertainty.path), "uncertainty_sha256": self.uncertainty.sha256,
-            "model": self.uncertainty.model, "spec": record_name(self.spec.path) if self.spec.path else None,
+            "box": self.uncertainty.name, "box_scale": self.uncertainty.scale, "model": self.uncertainty.model,
+            "spec": record_name(self.spec.path) if self.spec.path else None,
             "from_rpm": self.plan.from_rpm, "to_rpm": self.plan.to_rpm,
             "search_speeds_rpm": [float(s) for s in self.search_speeds_rpm],
             "search": (f"per row: the nominal plant at every search speed; the 2^{SCREEN_KEYS} corners of the "
