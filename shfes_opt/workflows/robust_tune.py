@@ -78,10 +78,24 @@ class Round:
         return [(r.name, r.value, r.speed_rpm, tuple(float(v) for v in r.x)) for r in self.search.rows
                 if r.value > 0 or r.name in failed]
 
+    @property
+    def reverification_shortfalls(self) -> list[str]:
+        """Where the tune's own re-verification (its plants every 10 rpm, every goal) fell short: per failing
+        plant its worst shortfall, as one line (empty when it passed or did not run)."""
+        rv = getattr(self.tune, "reverification", None)
+        out = []
+        for label, v in (rv.plants.items() if rv is not None else ()):
+            if not v.passed:
+                s = max(v.check.shortfalls, key=lambda s: abs(s.value - s.limit), default=None)
+                out.append(f"{label}: {s.quantity} {s.value:.4g} against {s.limit:.4g} at {s.speed_rpm:g} rpm"
+                           if s is not None else f"{label}: the dense and block eigenvalues differ")
+        return out
+
     def to_dict(self) -> dict[str, Any]:
         t = self.tune
         return {"plants": list(self.plants), "tune_status": t.status, "tune_iterations": t.iterations,
                 "tune_passed": t.passed, "constraints_not_met": len(t.failing),
+                "reverification_shortfalls": self.reverification_shortfalls,
                 "search": self.search.summary()["rows"] if self.search is not None else None,
                 "violations": [{"row": n, "value": v, "speed_rpm": s} for n, v, s, _ in self.violations]}
 
@@ -108,7 +122,10 @@ class RobustTuneResult(Result):
     def summary(self) -> dict[str, Any]:
         last = self.rounds[-1]
         stop = None if self.robust else (
-            {"reason": "the tune did not meet its constraints", "failing": [n for n, _ in last.tune.failing[:10]]}
+            {"reason": "the tune did not meet its constraints" if last.tune.failing else
+             "the tune met its constraints at its design speeds but its re-verification fell short",
+             "failing": [n for n, _ in last.tune.failing[:10]],
+             "reverification_shortfalls": last.reverification_shortfalls}
             if not last.tune.passed else
             {"reason": "rounds exhausted with violating plants",
              "violations": [{"row": n, "value": v, "speed_rpm": s, "x": dict(zip(self.uncertainty.keys, x))}
@@ -173,7 +190,9 @@ def robust_tune(speed_rpm: float | None = None, *, spec: TuningSpec | PathLike =
         t = tune(spec=current, model=model, max_iter=max_iter)
         if not t.passed:
             done.append(Round(tuple(p.label for p in current.plants), t))
-            say(f"round {k + 1}: the tune did not pass ({t.status}, {len(t.failing)} constraints not met)")
+            short = done[-1].reverification_shortfalls
+            say(f"round {k + 1}: the tune did not pass ({t.status}, {len(t.failing)} constraints not met"
+                + (f"; re-verification short on {len(short)} plants: {'; '.join(short[:3])}" if short else "") + ")")
             break
         w = worst_case(t.controller, unc, current, from_rpm=lo, to_rpm=hi, claimed=False,
                        floors=spec_floors(current), progress=progress is not None)
