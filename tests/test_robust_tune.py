@@ -109,3 +109,40 @@ def test_a_worst_plant_the_search_calls_met_but_the_rebuilt_plant_fails_is_a_vio
     rnd = Round(("nominal",), _Tune(), _Search())
     assert [v[0] for v in rnd.violations] == ["min_damping"]
     assert not RobustTuneResult((rnd,), load_uncertainty(UNC)).robust
+
+
+ROBUST = DATA / "results" / "tune-5000-robust"
+
+
+@pytest.mark.skipif(not (ROBUST / "controller.toml").exists(), reason="no committed robust result")
+def test_the_committed_robust_result_claims_the_box_its_spec_names_and_its_worst_plants():
+    """results/tune-5000-robust: its claims name the uncertainty file and box scale of its spec's [robust] table
+    and exactly the worst plants in its folder; each worst plant's model file holds, for every varied key, the
+    base model's value at the point robust.json reports for it, a point inside the scaled box; and the last
+    round found no violating plant."""
+    import json
+
+    from shfes_opt.control.controller import load_controller
+    from shfes_opt.inputs.data import record_name
+    spec = load_spec(DATA / "tuning" / "full-speed-robust.toml")
+    claims = load_controller(ROBUST / "controller.toml").claims
+    assert claims["uncertainty"] == record_name(spec.uncertainty) == "tuning/uncertainty.toml"
+    assert claims["box_scale"] == spec.box_scale
+    files = sorted(p.relative_to(ROBUST).as_posix() for p in (ROBUST / "worst").glob("*.toml"))
+    assert sorted(claims["worst_plants"]) == files and files
+    rep = json.loads((ROBUST / "robust.json").read_text())
+    assert rep["robust_as_far_as_searched"] and rep["box_scale"] == spec.box_scale
+    last = rep["rounds"][-1]
+    assert last["tune_passed"] and last["violations"] == [] and last["reverification_shortfalls"] == []
+    unc = load_uncertainty(UNC).scaled(spec.box_scale)
+    base = load_model(unc.model_path())
+    points = {row["file"]: row["x"] for row in last["search"] if row["file"]}
+    assert sorted(points) == files
+    assert json.loads((ROBUST / "report.json").read_text())["spec_sha256"] == spec.sha256
+    for f, xd in points.items():
+        x = np.array([xd[k] for k in unc.keys])
+        assert np.all(x >= unc.lo - 1e-12) and np.all(x <= unc.hi + 1e-12), f
+        want = unc.values(base, x)
+        got = unc.values(load_model(ROBUST / f), unc.nominal())       # the file's own values of those keys
+        for k in unc.keys:
+            assert got[k] == pytest.approx(want[k], rel=1e-12), (f, k)

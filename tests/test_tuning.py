@@ -423,10 +423,13 @@ def test_committed_tune_result_was_made_from_the_committed_files(folder):
     assert rep["verification"]["passed"] and rep["worst_sensitivity_peak"] <= 3.0
 
 
-@pytest.mark.parametrize("folder", TUNE_RESULTS)
+@pytest.mark.parametrize("folder", [pytest.param(f, marks=pytest.mark.slow) if f.endswith("-robust") else f
+                                    for f in TUNE_RESULTS])
 def test_tuned_verdict_survives_refining_the_model(folder, capsys):
-    """Each committed tuned controller over its claimed band, on its claimed model, with fit orders 6 and 12
-    (fitted and exact eddy), and at its design speeds with the full 144-DOF housing."""
+    """Each committed tuned controller over its claimed band, on its claimed model (and a robust result's worst
+    plants, which its claims name), with fit orders 6 and 12 (fitted and exact eddy), and at its design speeds
+    with the full 144-DOF housing. The robust result's run (11 plants, about 2 minutes) is a slow test; CI's
+    shfes-check --claimed checks its plants at the model's own fit order."""
     from shfes_opt.analysis.metrics import speed_metrics
     from shfes_opt.cli.check import main as check_main
     from shfes_opt.inputs.data import named_file

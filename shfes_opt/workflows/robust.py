@@ -19,6 +19,7 @@ draws and the result files are the same for any number of workers.
 
 from __future__ import annotations
 
+import hashlib
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -161,6 +162,7 @@ class MonteCarloResult(Result):
     claimed: bool = False
     wall_s: float = 0.0                          #: not in the files (they are the same for any number of workers)
     workers: str = "1 process"
+    target_sha256: str | None = None             #: that file's bytes' SHA-256 (what the certificate is of)
 
     @property
     def checked(self) -> tuple[Draw, ...]:
@@ -211,7 +213,8 @@ class MonteCarloResult(Result):
             return clopper_pearson_upper(sum(1 for d in checked if not pred(d)), n) if n else None
         preds = {"stable_fitted": lambda d: d.stable_fitted, "stable_exact": lambda d: d.stable_exact is not False,
                  **{f: (lambda d, f=f: d.met[f]) for f in self.floors.checks}, "all": lambda d: d.passed}
-        return {"controller": self.target, "file": self.target_file, "schedule": self.schedule,
+        return {"controller": self.target, "file": self.target_file, "file_sha256": self.target_sha256,
+                "schedule": self.schedule,
                 "uncertainty": record_name(self.uncertainty.path), "uncertainty_sha256": self.uncertainty.sha256,
                 "box": self.uncertainty.name, "box_scale": self.uncertainty.scale,
                 "model": self.uncertainty.model, "parameters": list(self.uncertainty.keys), "seed": self.seed,
@@ -385,6 +388,7 @@ def monte_carlo(target: Controller | GainSchedule | PathLike, uncertainty: PathL
         bar.close()
     return MonteCarloResult(
         target=controller.name, target_file=record_name(controller.path) if controller.path else None,
+        target_sha256=hashlib.sha256(read_input_file(controller.path)).hexdigest() if controller.path else None,
         schedule=theta is not None, uncertainty=unc, uncertainty_bytes=unc_bytes, model_text=model_text,
         seed=int(seed), draws=tuple(sorted(got, key=lambda d: d.index)), from_rpm=plan.from_rpm,
         to_rpm=plan.to_rpm, step_rpm=plan.step_rpm, floors=plan.floors, claimed=claimed,
