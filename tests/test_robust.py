@@ -4,6 +4,7 @@ reproduces the failure through ``check``, a refused draw counted apart, and the 
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -147,3 +148,26 @@ def test_a_robust_claim_names_the_box_its_draws_come_from(tmp_path, capsys):
     assert "tuning/uncertainty.toml (box x0.25)" in said
     assert main([str(claimed), "--draws", "1", "--box-scale", "0", "--out", str(tmp_path / "p")]) == 2
     assert "--box-scale" in capsys.readouterr().err
+
+
+def test_a_spec_judges_every_draw_on_its_goals_floors(tmp_path, capsys):
+    """--spec SPEC: every draw judged with the floors of the spec's goals (all seven), the range still the
+    claims': the same verdicts and worst values as a copy of the controller whose claims name those floors."""
+    spec = s.DATA / "tuning" / "full-speed-robust.toml"
+    text = TARGET.read_text()
+    old = 'floors = ["stability", "damping", "zone", "headroom"]\n'
+    assert old in text
+    copy = tmp_path / "controller.toml"
+    copy.write_text(text.replace(old, 'rigid_body_damping = 0.01\nmin_decay_per_s = 0.5\ndac_headroom = 0.2\nfloors = '
+                                      '["stability", "damping", "zone", "headroom", "rigid_body", "decay", "dac"]\n'))
+    assert main([str(TARGET), "--draws", "2", "--from", "5000", "--to", "5000", "--spec", str(spec),
+                 "--out", str(tmp_path / "a"), "--quiet"]) in (0, 1)
+    assert f"the floors of {spec}" in capsys.readouterr().out
+    a = json.loads((tmp_path / "a" / "report.json").read_text())
+    b = monte_carlo(copy, UNCERTAINTY, draws=2, seed=0, from_rpm=5000.0, to_rpm=5000.0).summary()
+    assert a["floor_checks"] == b["floor_checks"] == ["stability", "damping", "zone", "headroom", "rigid_body",
+                                                      "decay", "dac"]
+    assert not a["claimed"] and b["claimed"] and a["floors"] == b["floors"]
+    assert (a["fraction"], a["worst"], a["failing"]) == (b["fraction"], b["worst"], b["failing"])
+    assert main([str(TARGET), "--draws", "1", "--spec", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "c")]) == 2
+    assert "nope.toml" in capsys.readouterr().err and not (tmp_path / "c").exists()

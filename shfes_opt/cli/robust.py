@@ -37,6 +37,8 @@ from shfes_opt.inputs.data import record_name
 from shfes_opt.inputs.model import load_model
 from shfes_opt.inputs.uncertainty import load_uncertainty
 from shfes_opt.output.files import locked_out_folder, write_folder
+from shfes_opt.tuning.claims import spec_floors
+from shfes_opt.tuning.spec import load_spec
 from shfes_opt.workflows.common import rated_rpm
 from shfes_opt.workflows.robust import (
     DEFAULT_UNCERTAINTY,
@@ -61,6 +63,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--box-scale", type=float, metavar="S",
                    help="draw from the box scaled by S about its nominal point, 0 < S <= 1 (default: the claims' "
                         "scale when the box is the claims', else 1)")
+    p.add_argument("--spec", help="judge every draw with the floors of this tuning spec's goals (every goal: "
+                                  "damping, rigid-body damping, decay, zone, amplifier and DAC headroom) instead of "
+                                  "FILE's claimed floors; the range stays the claims'")
     p.add_argument("--from", dest="from_rpm", type=float, help="lowest speed [rpm] (default: the claims')")
     p.add_argument("--to", dest="to_rpm", type=float, help="highest speed [rpm] (default: the claims')")
     p.add_argument("--step", type=float, default=10.0, help="sweep step [rpm], at most 10 (default 10)")
@@ -91,22 +96,28 @@ def _main(args) -> int:
     check_input_file(args.file)
     uncertainty, scale = resolve_box(args.file, args.uncertainty, args.box_scale)
     check_box_range(args.file, uncertainty, args.from_rpm, args.to_rpm, args.step)
+    floors = None
+    if args.spec is not None:
+        check_input_file(args.spec)
+        floors = spec_floors(load_spec(args.spec))
     box = record_name(uncertainty) + ("" if scale == 1 else f" x{scale:g}")
     with locked_out_folder(args.out) as out, stage(f"checking {args.draws} draws of {box}"):
         r = monte_carlo(args.file, uncertainty, args.draws, args.seed, box_scale=scale, from_rpm=args.from_rpm,
-                        to_rpm=args.to_rpm, step_rpm=args.step, jobs=args.jobs, scheduler=args.scheduler,
+                        to_rpm=args.to_rpm, step_rpm=args.step, floors=floors, jobs=args.jobs, scheduler=args.scheduler,
                         progress=not args.quiet)
         write_folder(out, r.files())
     s = r.summary()
     frac, worst = s["fraction"], s["worst"]
-    floors = ", ".join(f"{f} {frac[f]:.1%}" for f in r.floors.checks)
+    met = ", ".join(f"{f} {frac[f]:.1%}" for f in r.floors.checks)
     bound = s["failure_probability_upper_95"]
+    judged = (f"the floors of {args.spec}" if floors is not None else "claimed floors" if r.claimed
+              else "default floors")
     print(f"shfes-robust: {s['checked']} of {s['draws']} draws checked ({s['refused']} refused) from "
           f"{s['uncertainty']}{'' if scale == 1 else f' (box x{scale:g})'}, seed {r.seed}, "
           f"{r.from_rpm:g}..{r.to_rpm:g} rpm every {r.step_rpm:g} "
-          f"({'claimed floors' if r.claimed else 'default floors'}: {r.floors.describe()}); "
+          f"({judged}: {r.floors.describe()}); "
           f"{s['checked'] - s['failed']} pass; stable {frac['stable_fitted']:.1%} (fitted), "
-          f"{frac['stable_exact']:.1%} (exact eddy); {floors}; failure probability <= "
+          f"{frac['stable_exact']:.1%} (exact eddy); {met}; failure probability <= "
           f"{bound:.3g} (one-sided 95 %, Clopper-Pearson); least damping {_num(worst['min_damping_ratio'])}, "
           f"worst sensitivity peak {_num(worst['sensitivity_peak'])}; {r.wall_s:.1f} s on {r.workers}; wrote {out}"
           if s["checked"] else f"shfes-robust: all {s['draws']} draws refused by the model loader; wrote {out}")
@@ -115,10 +126,11 @@ def _main(args) -> int:
                    if v is not None)
     for d in r.failing:
         short = ", ".join(f for f in r.floors.checks if not d.met[f])
+        where = out / f"failing/draw-{d.index}.toml"
         print(f"draw {d.index} fails {short} (least damping {_value(d.worst['min_damping_ratio'])}, sensitivity "
-              f"peak {_value(d.worst['sensitivity_peak'])}): shfes-check {args.file}"
-              f"{' --claimed' if r.claimed else ''}{band} --model "
-              f"{out / f'failing/draw-{d.index}.toml'}")
+              f"peak {_value(d.worst['sensitivity_peak'])}): "
+              + (f"its model {where}, judged on the floors of {args.spec}" if floors is not None else
+                 f"shfes-check {args.file}{' --claimed' if r.claimed else ''}{band} --model {where}"))
     return 0 if r.passed else 1
 
 

@@ -19,6 +19,7 @@ draws and the result files are the same for any number of workers.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import sys
 import time
@@ -114,7 +115,7 @@ def label(index: int, seed: int) -> str:
 
 def check_draw(target: Controller | GainSchedule | str, uncertainty: str, index: int, x: tuple[float, ...],
                seed: int, from_rpm: float | None, to_rpm: float | None, step_rpm: float, claimed: bool,
-               box_scale: float = 1.0) -> Draw:
+               box_scale: float = 1.0, floors: Floors | None = None) -> Draw:
     """Check one draw: the uncertainty file's model at point ``x`` and the check of ``target`` on it.
 
     A plain function of plain data, run as it is in this process, in a process pool or on a Dask worker: it
@@ -126,6 +127,7 @@ def check_draw(target: Controller | GainSchedule | str, uncertainty: str, index:
     except DrawError as exc:
         return Draw(index, tuple(x), refused=str(exc))
     plan = plan_check(target, from_rpm, to_rpm, step_rpm, model=model, claimed=claimed)
+    plan = plan if floors is None else dataclasses.replace(plan, floors=floors)
     with single_blas_thread():
         res = run_check(plan, model).result
     quantities = tuple(dict.fromkeys(s.quantity for s in res.shortfalls))
@@ -219,7 +221,7 @@ class MonteCarloResult(Result):
                 "box": self.uncertainty.name, "box_scale": self.uncertainty.scale,
                 "model": self.uncertainty.model, "parameters": list(self.uncertainty.keys), "seed": self.seed,
                 "from_rpm": self.from_rpm, "to_rpm": self.to_rpm, "step_rpm": self.step_rpm,
-                "floors": self.floors.describe(), "claimed": self.claimed,
+                "floors": self.floors.describe(), "claimed": self.claimed, "floor_checks": list(self.floors.checks),
                 "draws": len(self.draws), "refused": len(self.refused), "checked": n, "failed": len(failing),
                 "passed": self.passed, "fraction": {k: frac(p) for k, p in preds.items()},
                 "failure_probability_upper_95": bound(preds["all"]),
@@ -313,7 +315,7 @@ def plan_draws(target: Controller | GainSchedule | PathLike, uncertainty: Uncert
 def monte_carlo(target: Controller | GainSchedule | PathLike, uncertainty: PathLike | None = None,
                 draws: int = 100, seed: int = 0, *, box_scale: float | None = None, from_rpm: float | None = None,
                 to_rpm: float | None = None, step_rpm: float = 10.0, claimed: bool = True, jobs: int = 1,
-                scheduler: Any = None, progress: bool = False) -> MonteCarloResult:
+                scheduler: Any = None, floors: Floors | None = None, progress: bool = False) -> MonteCarloResult:
     """Check a controller or schedule on ``draws`` random plants of an uncertainty box.
 
     A draw costs a plant build and a check: the plant is rebuilt per draw from the drawn model file (measured,
@@ -346,6 +348,9 @@ def monte_carlo(target: Controller | GainSchedule | PathLike, uncertainty: PathL
     scheduler : str or distributed.Client, optional
         A Dask scheduler address or client: the draws run on its workers (needs the ``dask`` extra; the target
         and uncertainty files must be readable at the same paths there).
+    floors : Floors, optional
+        Judge every draw with these floors instead (e.g. a spec's goals, :func:`~shfes_opt.tuning.claims.
+        spec_floors`: two controllers side by side on the same floors); the range stays the claims'.
     progress : bool
         A progress bar on stderr.
 
@@ -368,9 +373,10 @@ def monte_carlo(target: Controller | GainSchedule | PathLike, uncertainty: PathL
     model_text = read_input_file(unc.model_path()).decode("utf-8")
     points = unc.sample(int(draws), int(seed))
     plan, claimed = plan_draws(ref, unc, from_rpm, to_rpm, step_rpm, claimed=claimed)
+    plan = plan if floors is None else dataclasses.replace(plan, floors=floors)
     controller, theta = plan.controller, plan.theta
     args = [(ref, unc_path, i, tuple(float(v) for v in points[i]), int(seed), plan.from_rpm, plan.to_rpm,
-             plan.step_rpm, claimed, scale) for i in range(int(draws))]
+             plan.step_rpm, claimed, scale, floors) for i in range(int(draws))]
     bar = tqdm(total=len(args), unit="draw", desc="checking draws", disable=not progress, file=sys.stderr,
                leave=False)
     try:
@@ -391,7 +397,7 @@ def monte_carlo(target: Controller | GainSchedule | PathLike, uncertainty: PathL
         target_sha256=hashlib.sha256(read_input_file(controller.path)).hexdigest() if controller.path else None,
         schedule=theta is not None, uncertainty=unc, uncertainty_bytes=unc_bytes, model_text=model_text,
         seed=int(seed), draws=tuple(sorted(got, key=lambda d: d.index)), from_rpm=plan.from_rpm,
-        to_rpm=plan.to_rpm, step_rpm=plan.step_rpm, floors=plan.floors, claimed=claimed,
+        to_rpm=plan.to_rpm, step_rpm=plan.step_rpm, floors=plan.floors, claimed=claimed and floors is None,
         wall_s=time.perf_counter() - t0, workers=workers)
 
 
