@@ -82,8 +82,8 @@ def _main(args) -> int:
         if args.largest_box not in rows:
             raise UsageError(f"--largest-box = {args.largest_box!r}: not a goal row of {record_name(spec.path)} "
                              f"({', '.join(rows)})")
-        if scale != 1:
-            raise UsageError("--largest-box bisects the scale of the whole box: give no --box-scale")
+        if args.box_scale is not None:
+            raise UsageError("--largest-box bisects the scale of the uncertainty file's whole box: give no --box-scale")
         with locked_out_folder(args.out) as out, stage(f"bisecting {args.uncertainty} for {args.largest_box}"):
             b = largest_box(args.file, args.largest_box, args.uncertainty, spec, from_rpm=args.from_rpm,
                             to_rpm=args.to_rpm)
