@@ -144,6 +144,9 @@ def test_the_worst_decay_found_is_what_the_rebuilt_plant_shows(tmp_path):
     (["results/tune-5000/controller.toml", "--uncertainty", "models/shfes-100kwh.toml"], "uncertainty"),
     (["results/tune-5000/controller.toml", "--to", "9999"], "--to = 9999"),
     (["results/tune-5000/controller.toml", "--largest-box", "nutation"], "--largest-box = 'nutation': not a goal row"),
+    (["results/tune-5000/controller.toml", "--box-scale", "1.5"], "--box-scale = 1.5"),
+    (["results/tune-5000/controller.toml", "--largest-box", "min_decay", "--box-scale", "0.5"],
+     "--largest-box bisects the scale of the uncertainty file's whole box"),
 ])
 def test_shfes_worst_bad_input_is_one_line_exit_2_and_writes_nothing(argv, says, tmp_path, capsys):
     out = tmp_path / "out"
