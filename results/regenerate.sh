@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # Regenerate every committed result folder from the committed inputs (models/, tuning/), in dependency order:
 # the schedule starts from results/tune-5000/controller.toml and the ramp simulations use the schedule.
-# About 17 minutes on 2 cores (8 min 13-27 s in four runs before the robust 5000 rpm line, which adds about 9
-# (two rounds of tuning and worst-case search); the schedule is 6 1/4 of them). On the same machine
-# every file comes out byte-identical except wall times and real-time factors (another compiler or BLAS may round
+# About 57 minutes on 2 cores (8 min 13-27 s in four runs before the robust lines; the robust 5000 rpm tune adds
+# about 9 (two rounds of tuning and worst-case search), its two 1,000-draw Monte Carlo runs about 20 each). On the
+# same machine every file comes out byte-identical except wall times and real-time factors (another compiler or BLAS may round
 # the last bits differently: tests/test_simulate.py re-runs the lift-up and compares to 1e-6).
 #   bash results/regenerate.sh            (from the project root, with the package installed)
 set -euo pipefail
@@ -12,6 +12,11 @@ shfes-tune --speed 5000 --quiet
 shfes-tune --model models/shfes-100kwh-near1.toml --spec tuning/full-speed-near1.toml --speed 5000 --quiet \
   --out results/tune-5000-near1
 shfes-tune --spec tuning/full-speed-robust.toml --robust --quiet --out results/tune-5000-robust
+# the robust result's certificate, and results/tune-5000 on the same draws and floors (exit 1: it has failing draws)
+shfes-robust results/tune-5000-robust/controller.toml --draws 1000 --seed 0 --jobs 2 --quiet \
+  --out results/mc-tune-5000-robust
+shfes-robust results/tune-5000/controller.toml --spec tuning/full-speed-robust.toml --uncertainty tuning/uncertainty.toml \
+  --box-scale 0.1 --draws 1000 --seed 0 --jobs 2 --quiet --out results/mc-tune-5000-box0.1 || [ $? -eq 1 ]
 shfes-analyze --sweep 0:5000:50 --controller tuning/baseline-mimo.toml --out results/sweep-baseline-mimo
 shfes-analyze --sweep 0:5000:50 --controller tuning/baseline-siso.toml --out results/sweep-baseline-siso
 shfes-schedule --jobs 2 --quiet

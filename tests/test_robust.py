@@ -165,9 +165,37 @@ def test_a_spec_judges_every_draw_on_its_goals_floors(tmp_path, capsys):
     assert f"the floors of {spec}" in capsys.readouterr().out
     a = json.loads((tmp_path / "a" / "report.json").read_text())
     b = monte_carlo(copy, UNCERTAINTY, draws=2, seed=0, from_rpm=5000.0, to_rpm=5000.0).summary()
-    assert a["floor_checks"] == b["floor_checks"] == ["stability", "damping", "zone", "headroom", "rigid_body",
-                                                      "decay", "dac"]
+    seven = ["stability", "damping", "zone", "headroom", "rigid_body", "decay", "dac"]
+    assert list(a["floor_failure_upper_95"]) == list(b["floor_failure_upper_95"]) == ["stable_fitted", "stable_exact",
+                                                                                      *seven]
     assert not a["claimed"] and b["claimed"] and a["floors"] == b["floors"]
     assert (a["fraction"], a["worst"], a["failing"]) == (b["fraction"], b["worst"], b["failing"])
     assert main([str(TARGET), "--draws", "1", "--spec", str(tmp_path / "nope.toml"), "--out", str(tmp_path / "c")]) == 2
     assert "nope.toml" in capsys.readouterr().err and not (tmp_path / "c").exists()
+
+
+CERTIFICATES = sorted(p.parent.name for p in (s.DATA / "results").glob("mc-*/report.json"))
+
+
+@pytest.mark.parametrize("folder", CERTIFICATES)
+def test_a_committed_certificate_is_of_the_committed_file_and_its_bound_is_the_exact_one(folder):
+    """Each committed Monte Carlo folder (results/mc-*): the file it certifies is today's (SHA-256), its box is
+    the one its line of results/regenerate.sh names, its counts add up over draws.csv, and its 95 % bound is
+    scipy's exact binomial interval for those counts."""
+    import hashlib
+    import shlex
+    out = s.DATA / "results" / folder
+    rep = json.loads((out / "report.json").read_text())
+    text = (s.DATA / "results" / "regenerate.sh").read_text().replace("\\\n", " ")
+    line = next(shlex.split(x) for x in text.splitlines() if x.startswith("shfes-robust ") and f"results/{folder}" in x)
+    assert hashlib.sha256((s.DATA / line[1]).read_bytes()).hexdigest() == rep["file_sha256"]
+    opt = {w: line[i + 1] for i, w in enumerate(line[:-1]) if w.startswith("--")}
+    assert rep["draws"] == int(opt["--draws"]) and rep["seed"] == int(opt.get("--seed", 0))
+    claims = s.load_controller(s.DATA / line[1]).claims
+    assert rep["box_scale"] == float(opt.get("--box-scale", claims.get("box_scale", 1.0)))
+    rows = (out / "draws.csv").read_text().splitlines()[1:]
+    assert len(rows) == rep["draws"] == rep["checked"] + rep["refused"]
+    failed = sum(1 for r in rows if r.split(",")[2] == "0")
+    assert failed == rep["failed"] == len(rep["failing_files"])
+    ref = binomtest(failed, rep["checked"]).proportion_ci(confidence_level=0.90, method="exact").high
+    np.testing.assert_allclose(rep["failure_probability_upper_95"], ref, rtol=1e-10)

@@ -221,7 +221,7 @@ class MonteCarloResult(Result):
                 "box": self.uncertainty.name, "box_scale": self.uncertainty.scale,
                 "model": self.uncertainty.model, "parameters": list(self.uncertainty.keys), "seed": self.seed,
                 "from_rpm": self.from_rpm, "to_rpm": self.to_rpm, "step_rpm": self.step_rpm,
-                "floors": self.floors.describe(), "claimed": self.claimed, "floor_checks": list(self.floors.checks),
+                "floors": self.floors.describe(), "claimed": self.claimed,
                 "draws": len(self.draws), "refused": len(self.refused), "checked": n, "failed": len(failing),
                 "passed": self.passed, "fraction": {k: frac(p) for k, p in preds.items()},
                 "failure_probability_upper_95": bound(preds["all"]),
