@@ -49,15 +49,17 @@ ROBUST_SPEC = DATA / "tuning" / "full-speed-robust.toml"
 def test_a_robust_spec_names_its_uncertainty_box_scale_and_rounds():
     spec = load_spec(ROBUST_SPEC)
     assert Path(spec.uncertainty).resolve() == UNC.resolve()
-    assert spec.box_scale == 0.25 and spec.robust_rounds == 4
+    assert spec.box_scale == 0.1 and spec.robust_rounds == 4 and spec.design_margin == 0.1
     plain = load_spec(DEFAULT_SPEC)
-    assert plain.uncertainty is None and plain.box_scale == 1.0
-    # the rest is tuning/full-speed.toml's
+    assert plain.uncertainty is None and plain.box_scale == 1.0 and plain.design_margin == 0.0
+    # the rest is tuning/full-speed.toml's: the same goals (the margin raises the NLP's floors only)
     assert [g for g in spec.goals] == [g for g in plain.goals] and spec.variables == plain.variables
+    assert spec.design_goals != spec.goals and plain.design_goals == plain.goals
 
 
 @pytest.mark.parametrize("edit, says", [
-    (('box_scale = { value = 0.25,', 'box_scale = { value = 2.0,'), "robust.box_scale"),
+    (('box_scale = { value = 0.1,', 'box_scale = { value = 2.0,'), "robust.box_scale"),
+    (('design_margin = { value = 0.1,', 'design_margin = { value = 1.5,'), "goals.design_margin"),
     (('uncertainty = "uncertainty.toml"', 'uncertainty = "nowhere.toml"'), "no such uncertainty file"),
     (('rounds = { value = 4,', 'rounds = { value = 0,'), "robust.rounds"),
 ])

@@ -195,6 +195,7 @@ CONTROLLER_RANGES = RangeTable("controller", {   # first match wins: gains.cross
     "claims.rigid_body_damping": (0.0, 1.0, "a damping ratio floor of the rotor's rigid-body modes"),
     "claims.min_decay_per_s": (0.0, 1e4, "a decay rate floor: 1e4 1/s is a 0.1 ms time constant, one sample"),
     "claims.dac_headroom": (0.0, 0.99, "a fraction of the DAC range kept free"),
+    "claims.box_scale": (0.0, 1.0, "the claimed uncertainty file's box scaled about its nominal point (0 excluded)"),
 })
 
 
