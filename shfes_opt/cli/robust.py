@@ -57,12 +57,7 @@ def _parser() -> argparse.ArgumentParser:
     where = p.add_mutually_exclusive_group()
     where.add_argument("--jobs", type=int, default=1, help="processes on this machine (default 1)")
     where.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler address, e.g. tcp://host:8786")
-    p.add_argument("--uncertainty",
-                   help="uncertainty file (default: the one FILE's claims name, else the shipped "
-                        f"{record_name(DEFAULT_UNCERTAINTY)})")
-    p.add_argument("--box-scale", type=float, metavar="S",
-                   help="draw from the box scaled by S about its nominal point, 0 < S <= 1 (default: the claims' "
-                        "scale when the box is the claims', else 1)")
+    add_box_options(p, "draw from")
     p.add_argument("--spec", help="judge every draw with the floors of this tuning spec's goals (every goal: "
                                   "damping, rigid-body damping, decay, zone, amplifier and DAC headroom) instead of "
                                   "FILE's claimed floors; the range stays the claims'")
@@ -91,10 +86,7 @@ def _main(args) -> int:
         raise UsageError(f"--step = {args.step!r}: must be in (0, 10] rpm (the check sweeps densely)")
     if args.scheduler is not None and importlib.util.find_spec("distributed") is None:
         raise UsageError("--scheduler needs Dask: pip install 'shfes-opt[dask]'")
-    if args.box_scale is not None and not (math.isfinite(args.box_scale) and 0 < args.box_scale <= 1):
-        raise UsageError(f"--box-scale = {args.box_scale!r}: must be in (0, 1]")
-    check_input_file(args.file)
-    uncertainty, scale = resolve_box(args.file, args.uncertainty, args.box_scale)
+    uncertainty, scale = box_of(args)
     check_box_range(args.file, uncertainty, args.from_rpm, args.to_rpm, args.step)
     floors = None
     if args.spec is not None:
@@ -132,6 +124,25 @@ def _main(args) -> int:
               + (f"its model {where}, judged on the floors of {args.spec}" if floors is not None else
                  f"shfes-check {args.file}{' --claimed' if r.claimed else ''}{band} --model {where}"))
     return 0 if r.passed else 1
+
+
+def add_box_options(p: argparse.ArgumentParser, verb: str) -> None:
+    """``--uncertainty`` and ``--box-scale`` of a command over an uncertainty box (shfes-robust, shfes-worst)."""
+    p.add_argument("--uncertainty",
+                   help="uncertainty file (default: the one FILE's claims name, else the shipped "
+                        f"{record_name(DEFAULT_UNCERTAINTY)})")
+    p.add_argument("--box-scale", type=float, metavar="S",
+                   help=f"{verb} the box scaled by S about its nominal point, 0 < S <= 1 (default: the claims' "
+                        "scale when the box is the claims', else 1)")
+
+
+def box_of(args) -> tuple[str, float]:
+    """The uncertainty file and box scale of ``args.file``'s run (:func:`~shfes_opt.workflows.robust.resolve_box`),
+    after checking ``--box-scale`` and that FILE can be read."""
+    if args.box_scale is not None and not (math.isfinite(args.box_scale) and 0 < args.box_scale <= 1):
+        raise UsageError(f"--box-scale = {args.box_scale!r}: must be in (0, 1]")
+    check_input_file(args.file)
+    return resolve_box(args.file, args.uncertainty, args.box_scale)
 
 
 def check_box_range(file: str, uncertainty: str, from_rpm: float | None, to_rpm: float | None, step: float) -> None:

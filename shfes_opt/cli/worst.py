@@ -20,7 +20,6 @@ The command is a shell over :func:`shfes_opt.workflows.worstcase.worst_case`.
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 
 from shfes_opt.cli import (
@@ -30,24 +29,18 @@ from shfes_opt.cli import (
     run,
     stage,
 )
-from shfes_opt.cli.robust import check_box_range
+from shfes_opt.cli.robust import add_box_options, box_of, check_box_range
 from shfes_opt.inputs.data import record_name
 from shfes_opt.inputs.uncertainty import load_uncertainty
 from shfes_opt.output.files import locked_out_folder, write_folder
 from shfes_opt.tuning.spec import load_spec
-from shfes_opt.workflows.robust import DEFAULT_UNCERTAINTY, resolve_box
 from shfes_opt.workflows.worstcase import default_spec, largest_box, worst_case
 
 
 def _parser() -> argparse.ArgumentParser:
     p = Parser(prog="shfes-worst", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("file", metavar="FILE", help="controller file (TOML) or gain schedule (schedule.json)")
-    p.add_argument("--uncertainty",
-                   help="uncertainty file (default: the one FILE's claims name, else the shipped "
-                        f"{record_name(DEFAULT_UNCERTAINTY)})")
-    p.add_argument("--box-scale", type=float, metavar="S",
-                   help="search the box scaled by S about its nominal point, 0 < S <= 1 (default: the claims' "
-                        "scale when the box is the claims', else 1)")
+    add_box_options(p, "search")
     p.add_argument("--spec", help="tuning spec whose goals are searched (default: tuning/full-speed.toml for a "
                                   "controller, tuning/schedule.toml for a schedule)")
     p.add_argument("--from", dest="from_rpm", type=float, help="lowest speed [rpm] (default: the claims')")
@@ -68,10 +61,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(args) -> int:
-    if args.box_scale is not None and not (math.isfinite(args.box_scale) and 0 < args.box_scale <= 1):
-        raise UsageError(f"--box-scale = {args.box_scale!r}: must be in (0, 1]")
-    check_input_file(args.file)
-    args.uncertainty, scale = resolve_box(args.file, args.uncertainty, args.box_scale)
+    args.uncertainty, scale = box_of(args)
     check_box_range(args.file, args.uncertainty, args.from_rpm, args.to_rpm, 10.0)
     box = load_uncertainty(args.uncertainty).scaled(scale)
     if args.spec is not None:
