@@ -87,6 +87,7 @@ def test_a_result_that_is_not_robust_refuses_to_save(tmp_path):
 
     class _Tune:                                      # a round whose tune did not pass
         passed, status, iterations, failing = False, "Maximum_Iterations_Exceeded", 60, [("g", 1.0)]
+        reverification = None                         # the solve stopped short: nothing re-verified
     r = RobustTuneResult((Round(("nominal",), _Tune()),), unc)
     assert not r.robust and r.summary()["stopped"]["reason"] == "the tune did not meet its constraints"
     with pytest.raises(NotMet):

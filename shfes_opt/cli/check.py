@@ -14,10 +14,8 @@ The command is a shell over :func:`shfes_opt.check`.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import sys
-from pathlib import Path
 
 from shfes_opt.cli import (
     MAX_GRID_POINTS,
@@ -34,7 +32,7 @@ from shfes_opt.cli import (
 from shfes_opt.inputs.data import DEFAULT_MODEL, record_name
 from shfes_opt.inputs.model import MAX_EDDY_ORDER, load_model
 from shfes_opt.numerics.parallel import single_blas_thread
-from shfes_opt.workflows.check import NoClaims, plan_check, run_check
+from shfes_opt.workflows.check import NoClaims, plan_check, run_check, worst_plant_plans
 from shfes_opt.workflows.common import MAX_OVERSPEED, rated_rpm
 
 
@@ -112,14 +110,11 @@ def _main(args) -> int:
                     else "--to (default)", hi, rated)
         check_grid(f"{path}: range", lo, hi, args.step)
         plans.append((plan, name))
-        if args.claimed and args.model is None:
+        if args.model is None:
             # a robust result's claims hold over a box: its recorded worst plants are checked besides its model
-            for wp in claims.get("worst_plants", ()):
-                wfile = Path(path).parent / wp
-                if not wfile.is_file():
-                    raise UsageError(f"{path}: claims.worst_plants: {wp}: no such model file next to it")
-                rated_rpm(model_of(str(wfile)))
-                plans.append((dataclasses.replace(plan, model_file=str(wfile)), str(wfile)))
+            for wplan in worst_plant_plans(plan):
+                rated_rpm(model_of(str(wplan.model_file)))
+                plans.append((wplan, str(wplan.model_file)))
     plants = {name: build_plant_checked(model) for name, model in models.items()}
     status = 0
     for plan, name in plans:

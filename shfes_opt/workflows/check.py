@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -16,6 +17,7 @@ from shfes_opt.analysis.check import check as check_loop
 from shfes_opt.control.controller import Controller
 from shfes_opt.inputs.data import record_name
 from shfes_opt.inputs.model import ModelParams
+from shfes_opt.inputs.params import InputError
 from shfes_opt.numerics.iso14839 import zone_limit
 from shfes_opt.numerics.parallel import single_blas_thread
 from shfes_opt.output.files import json_bytes, png_bytes
@@ -86,6 +88,21 @@ def plan_check(target: Controller | GainSchedule | PathLike, from_rpm: float | N
     return CheckPlan(controller, theta, claimed_model_file(model, controller.claims, controller.path),
                      float(get(from_rpm, "from_rpm", DEFAULT_RANGE_RPM[0])),
                      float(get(to_rpm, "to_rpm", DEFAULT_RANGE_RPM[1])), float(step_rpm), floors, claimed)
+
+
+def worst_plant_plans(plan: CheckPlan) -> list[CheckPlan]:
+    """The same check on each worst plant a robust result's claims record (``claims.worst_plants``, model files
+    relative to the claiming file's folder), which a claimed check runs besides the claimed model; empty for a
+    plan that is not the claims' or claims no box. ``InputError`` naming the key for a file that is not there."""
+    if not plan.claimed:
+        return []
+    out = []
+    for wp in plan.controller.claims.get("worst_plants", ()):
+        wfile = Path(plan.controller.path).parent / wp
+        if not wfile.is_file():
+            raise InputError(plan.controller.path, "claims.worst_plants", wp, "no such model file next to it")
+        out.append(dataclasses.replace(plan, model_file=str(wfile)))
+    return out
 
 
 def claims_of(target: Controller | GainSchedule | PathLike) -> dict:
@@ -200,6 +217,10 @@ def check(target: Controller | GainSchedule | PathLike, from_rpm: float | None =
           exact_eddy: bool = True) -> CheckReport:
     """Check a controller or a gain schedule at every speed of a range against the pole-margin floors.
 
+    One plant: the model given, else the one the claims name. A robust result's claims also record worst plants
+    (``claims.worst_plants``); ``shfes-check --claimed`` runs :func:`worst_plant_plans` of the claimed plan with
+    :func:`run_check` on each, as a caller of this function can.
+
     Parameters
     ----------
     target : Controller, GainSchedule or path
@@ -227,4 +248,5 @@ def check(target: Controller | GainSchedule | PathLike, from_rpm: float | None =
     return run_check(plan, as_model(plan.model_file))
 
 
-__all__ = ["CheckPlan", "CheckReport", "NoClaims", "check", "claims_of", "plan_check", "run_check"]
+__all__ = ["CheckPlan", "CheckReport", "NoClaims", "check", "claims_of", "plan_check", "run_check",
+           "worst_plant_plans"]

@@ -81,13 +81,14 @@ class Round:
     @property
     def reverification_shortfalls(self) -> list[str]:
         """Where the tune's own re-verification (its plants every 10 rpm, every goal) fell short: per failing
-        plant its worst shortfall, as one line (empty when it passed or did not run)."""
-        rv = getattr(self.tune, "reverification", None)
+        plant its first shortfall and how many there are, as one line (empty when it passed or did not run)."""
+        rv = self.tune.reverification
         out = []
         for label, v in (rv.plants.items() if rv is not None else ()):
             if not v.passed:
-                s = max(v.check.shortfalls, key=lambda s: abs(s.value - s.limit), default=None)
+                s = v.check.shortfalls[0] if v.check.shortfalls else None
                 out.append(f"{label}: {s.quantity} {s.value:.4g} against {s.limit:.4g} at {s.speed_rpm:g} rpm"
+                           f" ({len(v.check.shortfalls)} shortfalls)"
                            if s is not None else f"{label}: the dense and block eigenvalues differ")
         return out
 
