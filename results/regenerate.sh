@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Regenerate every committed result folder from the committed inputs (models/, tuning/), in dependency order:
 # the schedule starts from results/tune-5000/controller.toml and the ramp simulations use the schedule.
-# About 57 minutes on 2 cores (8 min 13-27 s in four runs before the robust lines; the robust 5000 rpm tune adds
-# about 9 (two rounds of tuning and worst-case search), its two 1,000-draw Monte Carlo runs about 20 each). On the
+# About 57 minutes on 2 cores, an estimate from its parts, not timed whole: 8 min 13-27 s in four runs before the
+# robust lines; the robust 5000 rpm tune took 9 min, each 1,000-draw Monte Carlo 2360-2457 s on one process (about
+# 20 min each with --jobs 2). On the
 # same machine every file comes out byte-identical except wall times and real-time factors (another compiler or BLAS may round
 # the last bits differently: tests/test_simulate.py re-runs the lift-up and compares to 1e-6).
 #   bash results/regenerate.sh            (from the project root, with the package installed)
