@@ -128,3 +128,28 @@ def test_commutation_check_with_a_general_and_a_permutation_operator():
         b = a.copy()
         b[0, 0] += 1e-6
         assert not turn.commutes(b)
+
+
+def test_pruned_peaks_equal_the_full_zoom_over_the_committed_schedule(plant):
+    """The check's pruned zoom (:data:`~shfes_opt.numerics.modal.PRUNE`) against zooming every candidate
+    (``prune=None``), on the committed schedule every 250 rpm over 2500-5000 rpm and at 2770 rpm, where the 277 Hz
+    housing mode has two candidates of one peak: every channel's peak within the zoom's 1e-6 and at the same
+    frequency to 1e-5; and the full zoom is never beaten by more than that (the pruning drops no peak)."""
+    from shfes_opt.analysis.metrics import SENS_BAND_HZ
+    from shfes_opt.system.closedloop import build_closed_loop
+    from shfes_opt.tuning.schedule import GainSchedule
+    from shfes_opt.workflows.common import as_schedule
+
+    sched: GainSchedule = as_schedule("results/schedule-2500-5000/schedule.json")
+    cl = build_closed_loop(plant, sched.structure)
+    for rpm in (*np.arange(2500.0, 5001.0, 250.0), 2770.0):
+        lin = cl.linearize(rpm * RPM, sched.theta(rpm))
+        d = lin.input_slice("d_in")
+        form = modal_form_of(cl, lin)
+        tr = form.transfer(lin.C["e"], lin.B[:, d], lin.D["e"][:, d])
+        kw = dict(w_min=2 * np.pi * SENS_BAND_HZ[0], w_max=2 * np.pi * SENS_BAND_HZ[1], n=400)
+        fast = diagonal_peaks(tr, form.poles(), **kw)
+        full = diagonal_peaks(tr, form.poles(), prune=None, **kw)
+        for a, b in zip(fast, full):
+            assert a.peak_abs == pytest.approx(b.peak_abs, rel=1e-6), (rpm, a, b)
+            assert a.w_peak_rad_per_s == pytest.approx(b.w_peak_rad_per_s, rel=1e-5), (rpm, a, b)

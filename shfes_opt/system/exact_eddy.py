@@ -133,11 +133,16 @@ class _Block:
         if 0 < r < 5 and np.abs(probe[:, None] * e - e @ (e.conj().T @ (probe[:, None] * e))).max() > 1e-9:
             e, r = np.eye(5, dtype=complex), 5                               # not invariant: the full 5 x 5
         self._e, self._x, self._y = e, e.conj().T @ self.cm, self.bm @ e
+        # H(s) = sum_m x_m y_m^T / (s - lambda_m): one matrix product with the residues x_m y_m^T as rows
+        # (m, r*r), and the full 5 x 5 residues (m, 25) for the roots' refinement
+        self._xy = _residues(self._x, self._y)
+        self._cb = _residues(self.cm, self.bm)
 
     def chi(self, s: np.ndarray) -> np.ndarray:
         """det(I - dF(s) H_b(s)) at complex points ``s``."""
         s = np.atleast_1d(s)
-        h = np.einsum("pm,sm,mq->spq", self._x, 1.0 / (s[:, None] - self.lam[None, :]), self._y, optimize=True)
+        r = self._e.shape[1]
+        h = ((1.0 / (s[:, None] - self.lam[None, :])) @ self._xy).reshape(s.size, r, r)
         dfe = np.einsum("pi,sp,pj->sij", self._e.conj(), self.delta_f(s), self._e)
         return np.linalg.det(np.eye(self._e.shape[1])[None] - dfe @ h)
 
@@ -146,7 +151,7 @@ class _Block:
         with np.errstate(divide="ignore", invalid="ignore"):
             r = 1.0 / (s[:, None] - self.lam[None, :])
         r[np.arange(idx.size), idx] = 0.0                        # H'_i: H without root i's own term
-        h = np.einsum("pm,sm,mq->spq", self.cm, r, self.bm, optimize=True)
+        h = (r @ self._cb).reshape(s.size, 5, 5)
         df = self.delta_f(s)
         m = np.eye(5)[None] - df[:, :, None] * h
         y = np.linalg.solve(m, (df * self.cm[:, idx].T)[:, :, None])[:, :, 0]
@@ -169,6 +174,11 @@ class _Block:
             todo[np.flatnonzero(todo)[done]] = False
         s[todo | ~np.isfinite(s)] = np.nan
         return s
+
+
+def _residues(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Mode m's residue x[:, m] y[m, :] flattened as row m: ``(m, p*q)``."""
+    return (x.T[:, :, None] * y[:, None, :]).reshape(x.shape[1], -1)
 
 
 def _winding(block: _Block, w_max: float, symmetric: bool) -> float:
