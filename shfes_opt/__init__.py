@@ -18,6 +18,7 @@ The public API (each workflow returns a frozen result object with ``summary()``,
     s.monte_carlo(r.controller, draws=50)  # MonteCarloResult over tuning/uncertainty.toml's box
     s.worst_case(r.controller)            # WorstCaseResult: the worst plant found for every goal (lower bounds)
     s.robust_tune(spec="tuning/full-speed-robust.toml")   # RobustTuneResult: tune, search, add, tune again
+    s.robust_schedule(spec="tuning/schedule-robust.toml")  # RobustScheduleResult: the same, every design point
 
 Layers, bottom up: :mod:`.units`, :mod:`.inputs` (parameter files, the model, the shipped data),
 :mod:`.output` (result files), :mod:`.numerics` (plant-agnostic linear tools), :mod:`.components` and
@@ -37,6 +38,7 @@ from shfes_opt.tuning.spec import TuningSpec, load_spec
 from shfes_opt.workflows.analyze import ClosedLoopResult, SweepResult, analyze, sweep
 from shfes_opt.workflows.check import CheckReport, check
 from shfes_opt.workflows.robust import MonteCarloResult, monte_carlo
+from shfes_opt.workflows.robust_schedule import RobustScheduleResult, robust_schedule
 from shfes_opt.workflows.robust_tune import RobustTuneResult, robust_tune
 from shfes_opt.workflows.schedule import ScheduleResult, schedule
 from shfes_opt.workflows.simulate import SimulationResult, simulate
@@ -47,8 +49,9 @@ __version__ = "0.1.0"
 
 __all__ = [
     "CheckReport", "ClosedLoopResult", "Controller", "DATA", "DEFAULT_MODEL", "DEFAULT_SPEC", "GainSchedule",
-    "InputError", "ModelParams", "MonteCarloResult", "NotMet", "OpenLoopReport", "RobustTuneResult", "SCHEDULE_SPEC",
+    "InputError", "ModelParams", "MonteCarloResult", "NotMet", "OpenLoopReport", "RobustScheduleResult",
+    "RobustTuneResult", "SCHEDULE_SPEC",
     "ScheduleResult", "SimulationResult", "SweepResult", "TuneResult", "TuningSpec", "WorstCaseResult", "analyze",
     "check", "largest_box", "load_controller", "load_model", "load_scenario", "load_schedule", "load_spec",
-    "monte_carlo", "robust_tune", "schedule", "simulate", "sweep", "tune", "worst_case",
+    "monte_carlo", "robust_schedule", "robust_tune", "schedule", "simulate", "sweep", "tune", "worst_case",
 ]

@@ -204,3 +204,67 @@ def test_committed_schedule_verdict_survives_refining_the_model(model, capsys):
         m = speed_metrics(cl, rpm, sched.theta(rpm), exact=True)
         assert m.exact.unstable_count == 0 and m.min_damping_ratio >= claims["min_damping"]
         assert max(p.peak_abs for p in m.peaks) <= peak_limit
+
+
+def test_warm_started_design_points_start_from_their_own_point(monkeypatch):
+    """With a warm schedule every design point is tuned from the warm schedule's value at its own speed (no
+    chain: a point's result does not feed another's), with the spec's neighbour_max_iter, and a failing point
+    does not stop the others."""
+    from types import SimpleNamespace
+
+    import shfes_opt.tuning.nlp as nlp
+    from shfes_opt.workflows.schedule import _warm_points
+    ctrl = load_controller(TUNED)
+    th = ctrl.pack()
+    warm = GainSchedule.from_designs(ctrl, [2500.0, 3620.0, 5000.0], [th * 0.5, th, th * 2.0])
+    calls = []
+
+    def fake_solve(prob, stream=None, max_iter=None):
+        rpm, theta = prob
+        calls.append((rpm, theta.copy(), max_iter))
+        return _fake_result(["g"], [0.5 if rpm == 3620.0 else -1.0], theta * 10.0)
+
+    monkeypatch.setattr(nlp, "solve", fake_solve)
+    spec = SimpleNamespace(spread=0.05, neighbour_max_iter=60)
+    base = SimpleNamespace(retarget=lambda speeds, theta: (speeds[1], theta))
+    got = {}
+    _warm_points(np.array([5000.0, 3620.0, 2500.0]), spec, None, base, warm, 1, None,
+                 lambda rpm, res, how: got.update({rpm: (res, how)}), False)
+    assert [c[0] for c in calls] == [5000.0, 3620.0, 2500.0]
+    for rpm, theta, n in calls:
+        np.testing.assert_array_equal(theta, warm.theta(rpm))
+        assert n == 60
+    assert sorted(got) == [2500.0, 3620.0, 5000.0] and {h for _, h in got.values()} == {"warm start"}
+    assert got[3620.0][0].failing() and not got[2500.0][0].failing()
+
+
+def test_a_warm_schedule_must_hold_both_ends_of_the_range():
+    from shfes_opt.workflows.schedule import schedule
+    ctrl = load_controller(TUNED)
+    warm = GainSchedule.from_designs(ctrl, [4000.0, 5000.0], [ctrl.pack(), ctrl.pack()])
+    with pytest.raises(ValueError, match="must include both ends"):
+        schedule(3000.0, 5000.0, 250.0, warm=warm)
+
+
+def test_a_spec_names_its_warm_schedule(tmp_path):
+    """``[structure] start_schedule``: the committed chain schedule for the robust spec (its design speeds, 3620
+    rpm among them, and a hash of the file); a schedule of other stages is one line naming the key."""
+    from shfes_opt.inputs.params import InputError
+    from shfes_opt.tuning.spec import load_spec
+    spec = load_spec(ROOT / "tuning" / "schedule-robust.toml")
+    committed = load_schedule(ROOT / "results" / "schedule-2500-5000" / "schedule.json")
+    np.testing.assert_array_equal(spec.start_schedule.design_rpm, committed.design_rpm)
+    assert 3620.0 in spec.start_schedule.design_rpm
+    assert len(spec.start_schedule.meta["file_sha256"]) == 64
+    assert "file_sha256" not in spec.start_schedule.to_dict()
+    siso = load_controller(ROOT / "tuning" / "baseline-siso.toml")
+    other = _write(tmp_path, GainSchedule.from_designs(siso, [5000.0], [siso.pack()]))
+    text = (ROOT / "tuning" / "schedule-robust.toml").read_text()
+    for name in ("full-speed-start.toml", "uncertainty.toml"):
+        shutil.copy(ROOT / "tuning" / name, tmp_path / name)
+    bad = tmp_path / "spec.toml"
+    bad.write_text(text.replace('start_schedule = "../results/schedule-2500-5000/schedule.json"',
+                                f'start_schedule = "{other.name}"'))
+    with pytest.raises(InputError, match="start_schedule") as e:
+        load_spec(bad)
+    assert "\n" not in str(e.value)

@@ -31,6 +31,7 @@ from shfes_opt.numerics.parallel import single_blas_thread
 from shfes_opt.output.files import locked_out_folder, write_folder
 from shfes_opt.tuning.spec import load_spec
 from shfes_opt.workflows.common import MAX_OVERSPEED, rated_rpm
+from shfes_opt.workflows.robust_schedule import robust_schedule
 from shfes_opt.workflows.schedule import MAX_DESIGN_POINTS, schedule
 
 
@@ -51,6 +52,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--require-corners", action="store_true",
                    help="fail a schedule that falls short on a corner of the spec's box of plants (checked every "
                         "50 rpm; default: report them)")
+    p.add_argument("--robust", action="store_true",
+                   help="robust schedule: schedule, search the worst plant of every goal over the whole range in the "
+                        "uncertainty box the spec names ([robust] uncertainty, box_scale, rounds), add the violating "
+                        "plants, schedule again from the last round's design points; writes the folder (and "
+                        "robust.json) only when the worst plants found meet every goal")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     return p
 
@@ -79,6 +85,10 @@ def _main(args) -> int:
     check_speed("--to", args.hi, rated_rpm(model), positive=True)
     check_grid("the verification grid (every 10 rpm)", args.lo, args.hi, 10.0)
     out = Path(args.out) if args.out else Path("results") / f"schedule-{args.lo:g}-{args.hi:g}"
+    if args.robust:
+        if spec.uncertainty is None:
+            raise UsageError(f"--robust: {args.spec} names no uncertainty (a [robust] table with uncertainty = FILE)")
+        return _robust(args, spec, out)
     with locked_out_folder(out), single_blas_thread(), stage("tuning and verifying the schedule"):
         result = schedule(args.lo, args.hi, args.step, spec=spec, model=model, jobs=args.jobs,
                           max_iter=args.max_iter, progress=None if args.quiet else sys.stderr,
@@ -97,6 +107,32 @@ def _main(args) -> int:
         print(f"shfes-schedule: {len(result.corner_verdicts)} more corners of the spec's box every "
               f"{result.corner_step_rpm:g} rpm: " + ("all hold" if not bad else
                                                       f"{len(bad)} fall short: {'; '.join(bad)} (report.json)"))
+    return 0
+
+
+def _robust(args, spec, out: Path) -> int:
+    """``--robust``: the rounds of :func:`~shfes_opt.workflows.robust_schedule.robust_schedule`; the last round's
+    schedule folder with ``robust.json`` beside when its search found no violating plant, else the evidence."""
+    with locked_out_folder(out), single_blas_thread():
+        with stage("robust schedule: scheduling and searching the worst plants"):
+            r = robust_schedule(args.lo, args.hi, args.step, spec=spec, jobs=args.jobs, max_iter=args.max_iter,
+                                progress=None if args.quiet else sys.stderr)
+        for k, rnd in enumerate(r.rounds):
+            s = rnd.schedule
+            print(f"  round {k + 1}: {len(rnd.plants)} plants, {len(s.points)} design points, "
+                  + ("schedule verified" if s.passed else "schedule not met") + f" ({s.wall_s:.0f} s)"
+                  + "".join(f"; {n} {v:+.4g} at {sp:g} rpm" for n, v, sp, _ in rnd.violations))
+        if not r.robust:
+            last = r.rounds[-1]
+            print(f"shfes-schedule --robust: not robust over {r.uncertainty.name} as far as searched "
+                  f"({len(r.rounds)} rounds; nothing written): {r.summary()['stopped']['reason']}")
+            if not last.schedule.passed:
+                print("\n".join(last.schedule.failure))
+            return 1
+        with stage("summarising and writing the result"):
+            write_folder(out, r.files())
+    print(f"shfes-schedule --robust: the worst plants found over {r.uncertainty.name} meet every goal (a search: "
+          f"lower bounds on the worst case; shfes-robust certifies); wrote {out}")
     return 0
 
 

@@ -16,6 +16,7 @@ File (``schedule.json``)::
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -62,7 +63,8 @@ class GainSchedule:
         return np.where(self.log, geometric, (1 - w) * a + w * b)
 
     def to_dict(self) -> dict:
-        return dict(self.meta, kind=KIND, structure=record_name(self.structure.path),
+        meta = {k: v for k, v in self.meta.items() if k != "file_sha256"}      # a loaded file's own hash
+        return dict(meta, kind=KIND, structure=record_name(self.structure.path),
                     structure_sha256=self.structure.sha256,
                     parameters=self.structure.parameter_names(), log=[bool(b) for b in self.log],
                     design_speeds_rpm=[float(s) for s in self.design_rpm],
@@ -101,6 +103,6 @@ def load_schedule(path: str | Path) -> GainSchedule:
         claimed_model(claims["model"], lambda reason: InputError(p, "claims.model", claims["model"], reason))
     claims = {**claims, **read_uncertainty_claims(claims.__contains__, claims.get,
                                                   lambda k, v, reason: InputError(p, f"claims.{k}", v, reason))}
-    return GainSchedule.from_designs(structure, speeds, thetas, {k: v for k, v in data.items()
-                                                                 if k in ("spec", "spec_sha256", "model_sha256",
-                                                                          "claims")})
+    meta = {k: v for k, v in data.items() if k in ("spec", "spec_sha256", "model_sha256", "claims")}
+    return GainSchedule.from_designs(structure, speeds, thetas,
+                                     dict(meta, file_sha256=hashlib.sha256(blob).hexdigest()))

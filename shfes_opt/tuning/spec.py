@@ -14,6 +14,7 @@ Example (``tuning/full-speed.toml``)::
     start = "full-speed-start.toml"          # controller file: stages and start values, relative to this file
     start_low = "schedule-low-start.toml"    # optional: a schedule's warm start at its lowest speed (same stages)
     start_high = "../results/tune-5000/controller.toml"     # optional: the same at its highest speed
+    start_schedule = "../results/schedule-2500-5000/schedule.json"   # optional: every design point's warm start
     [speeds]
     design_rpm = { value = 5000.0, source = "paper: Table 1" }
     spread = { value = 0.05, source = "assumed: ..." }   # speeds design x (1 - spread, 1, 1 + spread)
@@ -48,6 +49,7 @@ from shfes_opt.tuning.goals import (
     MinDamping,
     MinDecay,
 )
+from shfes_opt.tuning.schedule import GainSchedule, load_schedule
 
 PLANT_FACTORS = ("kp", "ki", "inductance", "eddy_lag")
 
@@ -122,6 +124,9 @@ class TuningSpec:
     #: values stay the anchor of the log bounds), or None (then ``start``)
     start_low: Controller | None = None
     start_high: Controller | None = None
+    #: a gain schedule whose design points warm-start a schedule's (``[structure] start_schedule``: its design
+    #: speeds become the schedule's, each tuned from its own point, none from a chain), or None
+    start_schedule: GainSchedule | None = None
     #: the half-width of the plants' box (``[plants] scale``), whose every corner the re-verification checks
     plant_scale: float = 0.0
     #: ``[robust]``: the uncertainty file the spec is tuned against (a path, None: not a robust spec), the scale of
@@ -225,6 +230,7 @@ def load_spec(path: str | Path, start: str | Path | None = None) -> TuningSpec:
     st = top.section("structure")
     spec_start = path.parent / st.string("start")
     ends = {key: path.parent / st.string(key) for key in ("start_low", "start_high") if st.has(key)}
+    warm_file = path.parent / st.string("start_schedule") if st.has("start_schedule") else None
     st.done()
     start = load_controller(spec_start if start is None else start)
     chain_starts = {}
@@ -233,6 +239,12 @@ def load_spec(path: str | Path, start: str | Path | None = None) -> TuningSpec:
         if chain_starts[key].parameter_names() != start.parameter_names():
             raise st.error(key, str(file), "must have the start controller's stages (the same parameters in the "
                            "same order)")
+    warm = None
+    if warm_file is not None:
+        warm = load_schedule(warm_file)
+        if warm.structure.parameter_names() != start.parameter_names():
+            raise st.error("start_schedule", str(warm_file), "must have the start controller's stages (the same "
+                           "parameters in the same order)")
 
     sp = top.section("speeds")
     design = sp.number("design_rpm", positive=True, hi=1e5)
@@ -305,5 +317,6 @@ def load_spec(path: str | Path, start: str | Path | None = None) -> TuningSpec:
                       goals=tuple(goals), peak_limit=peak, gain_change_weight=weight, max_iter=int(max_iter),
                       neighbour_max_iter=int(neighbour_iter),
                       provenance=tuple(record), start_low=chain_starts.get("start_low"),
-                      start_high=chain_starts.get("start_high"), plant_scale=scale, design_margin=float(margin),
+                      start_high=chain_starts.get("start_high"), start_schedule=warm, plant_scale=scale,
+                      design_margin=float(margin),
                       **robust)

@@ -60,6 +60,33 @@ class DrawnPlant:
         return self.uncertainty.apply(self.uncertainty.model_path(), np.asarray(self.x), self.label)
 
 
+def violations_of(search: WorstCaseResult | None) -> list[tuple[str, float, float, tuple[float, ...]]]:
+    """(row, value, speed [rpm], point) of every row of ``search`` whose worst plant found violates its goal: in the
+    search (value > 0, on the parametric loop) or in the verification of that plant rebuilt from its model file
+    ([] without a search)."""
+    if search is None:
+        return []
+    failed = {row for v in search.verified if not v.passed for row in v.rows}
+    return [(r.name, r.value, r.speed_rpm, tuple(float(v) for v in r.x)) for r in search.rows
+            if r.value > 0 or r.name in failed]
+
+
+def resolve_uncertainty(spec: TuningSpec, uncertainty: Uncertainty | PathLike | None,
+                        rounds: int | None) -> tuple[Uncertainty, int]:
+    """The box and the rounds of robust tuning: ``uncertainty`` as given, else the spec's ``[robust]`` (its file
+    scaled by its ``box_scale``), else the shipped ``tuning/uncertainty.toml``; ``rounds`` as given, else the
+    spec's, else :data:`ROUNDS`."""
+    if isinstance(uncertainty, Uncertainty):
+        unc = uncertainty
+    elif uncertainty is not None:
+        unc = load_uncertainty(str(uncertainty))
+    elif spec.uncertainty is not None:
+        unc = load_uncertainty(spec.uncertainty).scaled(spec.box_scale)
+    else:
+        unc = load_uncertainty(DEFAULT_UNCERTAINTY)
+    return unc, int((spec.robust_rounds if spec.uncertainty is not None else ROUNDS) if rounds is None else rounds)
+
+
 @dataclass(frozen=True)
 class Round:
     """One round: the plants it tuned on, its tune and its search (None where the tune did not pass)."""
@@ -70,13 +97,9 @@ class Round:
 
     @property
     def violations(self) -> list[tuple[str, float, float, tuple[float, ...]]]:
-        """(row, value, speed [rpm], point) of every row whose worst plant found violates its goal: in the search
-        (value > 0, on the parametric loop) or in the verification of that plant rebuilt from its model file."""
-        if self.search is None:
-            return []
-        failed = {row for v in self.search.verified if not v.passed for row in v.rows}
-        return [(r.name, r.value, r.speed_rpm, tuple(float(v) for v in r.x)) for r in self.search.rows
-                if r.value > 0 or r.name in failed]
+        """(row, value, speed [rpm], point) of every row whose worst plant found violates its goal
+        (:func:`violations_of`)."""
+        return violations_of(self.search)
 
     @property
     def reverification_shortfalls(self) -> list[str]:
@@ -169,15 +192,7 @@ def robust_tune(speed_rpm: float | None = None, *, spec: TuningSpec | PathLike =
     the shipped ``tuning/uncertainty.toml`` and :data:`ROUNDS`; ``max_iter`` replaces the spec's IPOPT iterations
     per round (an iteration budget, not a goal)."""
     base = spec if isinstance(spec, TuningSpec) else load_spec(spec)
-    if isinstance(uncertainty, Uncertainty):
-        unc = uncertainty
-    elif uncertainty is not None:
-        unc = load_uncertainty(str(uncertainty))
-    elif base.uncertainty is not None:
-        unc = load_uncertainty(base.uncertainty).scaled(base.box_scale)
-    else:
-        unc = load_uncertainty(DEFAULT_UNCERTAINTY)
-    rounds = (base.robust_rounds if base.uncertainty is not None else ROUNDS) if rounds is None else rounds
+    unc, rounds = resolve_uncertainty(base, uncertainty, rounds)
     model = load_model(unc.model_path())
     if speed_rpm is not None:
         base = base.with_speed(require_speed("speed_rpm", speed_rpm, model, positive=True))
@@ -210,4 +225,4 @@ def robust_tune(speed_rpm: float | None = None, *, spec: TuningSpec | PathLike =
     return RobustTuneResult(tuple(done), unc)
 
 
-__all__ = ["ROUNDS", "DrawnPlant", "RobustTuneResult", "Round", "robust_tune"]
+__all__ = ["ROUNDS", "DrawnPlant", "RobustTuneResult", "Round", "resolve_uncertainty", "robust_tune", "violations_of"]

@@ -82,6 +82,8 @@ class ScheduleResult(Result):
     corner_verdicts: dict[str, CheckResult] | None = field(default=None, repr=False)
     corner_step_rpm: float | None = None
     require_corners: bool = False
+    #: claims beyond the range, floors and model (a robust schedule's uncertainty box and worst plants)
+    extra_claims: dict = field(default_factory=dict, repr=False)
 
     @property
     def failing_corners(self) -> list[str]:
@@ -105,7 +107,7 @@ class ScheduleResult(Result):
     @property
     def claims(self) -> dict:
         speeds = self.speeds_rpm
-        return claims(self.model, self.floors, min(speeds), max(speeds))
+        return {**claims(self.model, self.floors, min(speeds), max(speeds)), **self.extra_claims}
 
     def _free(self) -> tuple[list[str], list[int]]:
         free = [v.name for v in self.spec.variables]
@@ -183,7 +185,8 @@ def _read(path: str) -> bytes:
 def schedule(from_rpm: float = 2500.0, to_rpm: float = 5000.0, step_rpm: float = 250.0, *,
              spec: TuningSpec | PathLike = SCHEDULE_SPEC, model: ModelParams | PathLike | None = None,
              jobs: int = 1, max_iter: int | None = None, progress: TextIO | None = None,
-             require_corners: bool = False) -> ScheduleResult:
+             require_corners: bool = False, warm: GainSchedule | None = None,
+             extra_claims: dict | None = None) -> ScheduleResult:
     """Tune a gain schedule over ``from_rpm``..``to_rpm`` [rpm] with design points every ``step_rpm`` [rpm] and
     verify it every 10 rpm.
 
@@ -203,6 +206,13 @@ def schedule(from_rpm: float = 2500.0, to_rpm: float = 5000.0, step_rpm: float =
         Where a line per tuned design point is printed (None: quiet).
     require_corners : bool
         Fail a schedule that falls short on a corner of the spec's box (default: report it).
+    warm : GainSchedule, optional
+        Warm starts (default: the spec's ``start_schedule``, if any): its design speeds in ``from_rpm``..``to_rpm``
+        (which must be two of them; ``step_rpm`` is then unused) are the design points, each tuned from its own
+        point with the spec's ``neighbour_max_iter`` (no chain: the points are independent, ``jobs`` processes
+        share them).
+    extra_claims : dict, optional
+        Claims beyond the range, floors and model (a robust schedule's box and worst plants).
 
     Returns
     -------
@@ -222,7 +232,14 @@ def schedule(from_rpm: float = 2500.0, to_rpm: float = 5000.0, step_rpm: float =
     if max_iter is not None and not 1 <= max_iter <= 10000:
         raise ValueError(f"max_iter = {max_iter}: must be in 1..10000")
     require_speed("to_rpm", to_rpm, model, positive=True)
-    designs = speed_grid(from_rpm, to_rpm, step_rpm)[::-1]            # top speed first
+    warm = spec.start_schedule if warm is None else warm
+    if warm is None:
+        designs = speed_grid(from_rpm, to_rpm, step_rpm)[::-1]        # top speed first
+    else:
+        designs = np.array([d for d in warm.design_rpm[::-1] if from_rpm - 1e-9 <= d <= to_rpm + 1e-9])
+        if designs.size == 0 or designs[0] != to_rpm or designs[-1] != from_rpm:
+            raise ValueError(f"from_rpm {from_rpm:g}, to_rpm {to_rpm:g}: the warm-start schedule's design points "
+                             f"({', '.join(f'{d:g}' for d in warm.design_rpm)} rpm) must include both ends")
     t0 = time.perf_counter()
     base = TuningProblem.build(spec, model)
     points: dict[float, SolveResult] = {}
@@ -234,7 +251,10 @@ def schedule(from_rpm: float = 2500.0, to_rpm: float = 5000.0, step_rpm: float =
         points[rpm] = res
         chain_of[rpm] = chain
 
-    _chains(designs, spec, model, base, jobs, max_iter, done, progress is not None)
+    if warm is None:
+        _chains(designs, spec, model, base, jobs, max_iter, done, progress is not None)
+    else:
+        _warm_points(designs, spec, model, base, warm, jobs, max_iter, done, progress is not None)
     partial = dict(spec=spec, model=model, designs_rpm=tuple(float(d) for d in designs), points=points,
                    chain_of=chain_of, jobs=jobs)
     unmet = _unmet_designs(designs, points)
@@ -251,7 +271,43 @@ def schedule(from_rpm: float = 2500.0, to_rpm: float = 5000.0, step_rpm: float =
     return ScheduleResult(**partial, wall_s=time.perf_counter() - t0, refinements_rpm=tuple(refinements),
                           gains=None if failure else sched, grid_rpm=grid, verdicts=verdicts, floors=floors,
                           failure=tuple(failure), nominal_loop=plants[0][1], corner_verdicts=corners,
-                          corner_step_rpm=CORNER_STEP_RPM if corners else None, require_corners=require_corners)
+                          corner_step_rpm=CORNER_STEP_RPM if corners else None, require_corners=require_corners,
+                          extra_claims=dict(extra_claims or {}))
+
+
+def _warm_points(designs, spec, model, base, warm: GainSchedule, jobs: int, max_iter: int | None, done,
+                 echo: bool) -> None:
+    """Tune every design point from the warm schedule's own point there (``neighbour_max_iter`` iterations, or
+    ``max_iter``): independent solves, in ``jobs`` processes as contiguous groups of speeds (each builds the
+    problem once), so the result does not depend on ``jobs``."""
+    iters = max_iter or spec.neighbour_max_iter
+    thetas = [warm.theta(rpm) for rpm in designs]
+    groups = [list(g) for g in np.array_split(np.arange(len(designs)), min(jobs, len(designs))) if g.size]
+    if len(groups) == 1:
+        for rpm, th in zip(designs, thetas):
+            done(float(rpm), nlp.solve(base.retarget(speeds_around(rpm, spec.spread), th), stream=None,
+                                       max_iter=iters), "warm start")
+        return
+    with ProcessPoolExecutor(max_workers=len(groups)) as pool:
+        futs = [pool.submit(_warm_worker, spec, model, [float(designs[i]) for i in g], [thetas[i] for i in g],
+                            iters, echo) for g in groups]
+        for f in futs:
+            for rpm, res in f.result():
+                done(rpm, res, "warm start", echo=False)
+
+
+def _warm_worker(spec: TuningSpec, model: ModelParams, rpms: list, thetas: list, iters: int, echo: bool) -> list:
+    """One group of warm-started design points in a worker process (the problem is rebuilt there)."""
+    with single_blas_thread():
+        base = TuningProblem.build(spec, model)
+        out = []
+        for rpm, th in zip(rpms, thetas):
+            res = nlp.solve(base.retarget(speeds_around(rpm, spec.spread), np.asarray(th)), stream=None,
+                            max_iter=iters)
+            if echo:
+                print(_progress(rpm, res, "warm start"), file=sys.stderr, flush=True)
+            out.append((rpm, res))
+        return out
 
 
 def _verify_corners(spec: TuningSpec, model: ModelParams, sched: GainSchedule, floors: Floors) -> dict:
@@ -292,7 +348,8 @@ def _verify(spec, model, base, points, done, floors, max_iter):
     """
     meta = {"spec": spec.name, "spec_sha256": spec.sha256, "model_sha256": model.sha256,
             **{f"{k}_sha256": c.sha256 for k, c in (("start_high", spec.start_high), ("start_low", spec.start_low))
-               if c}}
+               if c},
+            **({"start_schedule_sha256": spec.start_schedule.meta.get("file_sha256")} if spec.start_schedule else {})}
     plants = [(v.label, build_closed_loop(build_plant(v.apply(model)), spec.start)) for v in spec.plants]
     refinements: list[float] = []
     for round_ in range(MAX_REFINEMENTS + 1):
