@@ -57,6 +57,17 @@ class RunoutParams:
         return out
 
 
+#: The model file's optional sensor keys: dotted key -> (the value an absent key means, why). The model files
+#: written before them leave them out, so their hashes (which the committed results pin) stay; an uncertainty
+#: file may vary them all the same (:meth:`~shfes_opt.inputs.uncertainty.Uncertainty.model_text` writes the line).
+OPTIONAL_KEYS = {
+    "sensor.latency_s": (0.0, "default: absent from the model file, no delay beyond the controller file's "
+                              "computation delay"),
+    "sensor.speed_estimate_factor": (1.0, "default: absent from the model file, the tracking notches at the "
+                                          "true spin speed"),
+}
+
+
 @dataclass(frozen=True)
 class SensorParams:
     """Position-sensor parameters.
@@ -71,12 +82,22 @@ class SensorParams:
         Radius of the axial probe pair that reads tilt [m].
     runout
         Runout harmonics, Eq. (20).
+    latency_s
+        The signal chain's delay beyond the controller file's computation delay [s] (ADC conversion, the
+        anti-alias filter's group delay, a late interrupt): the loop's dead time is the controller's plus this,
+        the same on every channel, so it joins the controller's Pade dead time (``Digital.ode``). Optional in a
+        model file (:data:`OPTIONAL_KEYS`): absent, 0 (the controller's delay is the loop's).
+    speed_estimate_factor
+        The spin speed the controller's tracking notches are placed at, as a factor of the true speed [-] (the
+        speed measurement's error). Optional: absent, 1 (the notches sit on the harmonics).
     """
 
     sensitivity_v_per_m: float
     bandwidth_hz: float
     probe_radius_m: float
     runout: RunoutParams
+    latency_s: float = 0.0
+    speed_estimate_factor: float = 1.0
 
     def __post_init__(self) -> None:
         require("SensorParams", self, ("sensitivity_v_per_m", "bandwidth_hz", "probe_radius_m"))

@@ -18,6 +18,7 @@ scaling sets the linear analysis' conditioning), so it stays written out, and a 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -300,10 +301,12 @@ class Digital:
     def dead_time_s(self) -> float:
         return self.computation_delay_s + 0.5 / self.sample_rate_hz
 
-    def ode(self, x: Any, e: Any, omega: Any) -> tuple[Any, Any]:
-        t = self.dead_time_s
+    def ode(self, x: Any, e: Any, omega: Any, extra_delay_s: Any = 0.0) -> tuple[Any, Any]:
+        """The Pade dead time's states and output; ``extra_delay_s`` [s] (a number or a CasADi expression) is the
+        plant's signal-chain delay beyond this one (``sensor.latency_s``), added to the dead time."""
+        t = self.dead_time_s + extra_delay_s
         # (1 - sT/2 + (sT)^2/12)/(1 + sT/2 + (sT)^2/12) = 1 - (12/T) s / (s^2 + 6 s/T + 12/T^2)
-        wn = np.sqrt(12.0) / t                       # x1 = e wn^2/den (input-scaled), x2 = x1'/wn
+        wn = math.sqrt(12.0) / t                     # x1 = e wn^2/den (input-scaled), x2 = x1'/wn
         x1, x2 = x[0], x[1]
         dx1 = wn * x2
         dx2 = wn * (e - x1) - (6.0 / t) * x2

@@ -107,7 +107,7 @@ class Controller:
     def n_states(self) -> int:
         return sum(self.channel_states(g) for g in AXIS_GROUPS)
 
-    def ode(self, xc: Any, e: Any, omega: Any) -> tuple[Any, Any]:
+    def ode(self, xc: Any, e: Any, omega: Any, extra_delay_s: Any = 0.0) -> tuple[Any, Any]:
         """Controller state derivative and output (before the DAC limit).
 
         Parameters
@@ -117,7 +117,9 @@ class Controller:
         e
             Controller input T_u2v (u - u^T) per axis [rad, m].
         omega
-            Spin speed [rad/s] (tracking notches).
+            Spin speed [rad/s] (tracking notches): the speed the controller measures.
+        extra_delay_s
+            Delay beyond the controller's computation delay [s] (the plant's ``sensor.latency_s``).
 
         Returns
         -------
@@ -143,7 +145,7 @@ class Controller:
         dx_all, out = [], []
         for axis in range(5):
             j = dead_start[axis]
-            d, y = self.digital.ode(xc[j:j + self.digital.n_states], v_pre[axis], omega)
+            d, y = self.digital.ode(xc[j:j + self.digital.n_states], v_pre[axis], omega, extra_delay_s)
             dx_all += axis_dx[axis] + [d]
             out.append(y)
         return ca.vertcat(*dx_all), ca.vertcat(*out)

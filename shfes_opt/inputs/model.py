@@ -22,7 +22,7 @@ from shfes_opt.components.eddy import EddyParams
 from shfes_opt.components.housing import MEMBER_GROUPS, HousingParams
 from shfes_opt.components.housing_modes import HousingTargets
 from shfes_opt.components.rotor import RotorParams
-from shfes_opt.components.sensor import RunoutParams, SensorParams
+from shfes_opt.components.sensor import OPTIONAL_KEYS, RunoutParams, SensorParams
 from shfes_opt.inputs.data import DEFAULT_MODEL, record_name
 from shfes_opt.inputs.params import InputError, Provenance, Section, open_parameter_file
 from shfes_opt.inputs.ranges import MODEL_RANGES
@@ -295,9 +295,13 @@ def _read_sensor(top: Section) -> SensorParams:
                           axial_m=ro.numbers("axial_m", length=n, nonnegative=True),
                           tilt_rad=ro.numbers("tilt_rad", length=n, nonnegative=True))
     ro.done()
+    # optional keys (an absent one is its default: OPTIONAL_KEYS says why)
+    optional = {name: (s.number(name, nonnegative=True) if name == "latency_s" else s.number(name, positive=True))
+                if s.has(name) else OPTIONAL_KEYS[f"sensor.{name}"][0]
+                for name in ("latency_s", "speed_estimate_factor")}
     sensor = SensorParams(sensitivity_v_per_m=s.number("sensitivity_v_per_m", positive=True),
                           bandwidth_hz=s.number("bandwidth_hz", positive=True),
-                          probe_radius_m=s.number("probe_radius_m", positive=True), runout=runout)
+                          probe_radius_m=s.number("probe_radius_m", positive=True), runout=runout, **optional)
     s.done()
     return sensor
 

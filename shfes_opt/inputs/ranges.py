@@ -149,6 +149,10 @@ MODEL_RANGES = RangeTable("model", {
                                                  "here)"),
     "sensor.bandwidth_hz": (10.0, 1e6, "displacement probes: 10 Hz (filtered) to 1 MHz"),
     "sensor.probe_radius_m": (0.005, 20.0, "radius of the tilt probes, within the frame"),
+    "sensor.latency_s": (0.0, 1e-3, "signal-chain delay beyond the controller's: at most 10 samples of a 10 kHz "
+                                    "loop"),
+    "sensor.speed_estimate_factor": (0.9, 1.1, "a speed measurement within 10 % (an encoder or a once-per-rev "
+                                               "pulse is far better)"),
     "sensor.runout.harmonics": (1, 20, "spin harmonics a runout can be given for (notches track up to 20x)"),
     "sensor.runout.radial_m": (0.0, 1e-3, "electrical and mechanical runout below an air gap (0.2-3 mm)"),
     "sensor.runout.axial_m": (0.0, 1e-3, "face runout below an axial air gap (0.2-3 mm)"),

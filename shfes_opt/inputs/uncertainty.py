@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import hashlib
 import itertools
 import json
 import re
@@ -43,6 +44,7 @@ import numpy as np
 from numpy.random import PCG64, Generator
 from scipy.special import ndtr, ndtri
 
+from shfes_opt.components.sensor import OPTIONAL_KEYS
 from shfes_opt.inputs.data import named_file, record_name
 from shfes_opt.inputs.model import ModelParams, load_model
 from shfes_opt.inputs.params import (
@@ -66,6 +68,8 @@ DISTRIBUTIONS = ("uniform", "normal")
 NORMAL_SIGMAS = 3.0
 #: Most parameters :meth:`Uncertainty.corners` enumerates at once: 2^16 = 65536 corners (a check each is hours).
 MAX_CORNER_PARAMETERS = 16
+#: How many files deep ``[base] extends`` may go.
+MAX_EXTENDS = 4
 
 
 @dataclass(frozen=True)
@@ -233,7 +237,7 @@ class Uncertainty:
         """The values of the varied keys at point ``x``, in the model file's units, from the file values that
         ``model`` was loaded with (its provenance)."""
         x = self._point(x)
-        base = {p.key: p.value for p in model.provenance}
+        base = file_numbers(model)
         missing = [q.key for q in self.parameters if q.key not in base]
         if missing:
             raise ValueError(f"{self.path}: model {model.path} has no key(s) {', '.join(missing)}")
@@ -256,6 +260,10 @@ class Uncertainty:
         original = tomllib.loads(base_text)
         expected = copy.deepcopy(original)
         for q, v in zip(self.parameters, x):
+            if q.key not in spans and q.key in OPTIONAL_KEYS and not _has(original, q.key):
+                lines, spans = _insert_optional(lines, q.key, original)
+                _lookup(expected, q.key.rsplit(".", 1)[0])[q.key.rsplit(".", 1)[1]] = dict(
+                    _lookup(original, q.key))
             if q.key not in spans:
                 raise ValueError(f"{self.path}: {q.key} is not a one-line {{ value, source }} entry of the model text")
             i, m = spans[q.key]
@@ -335,6 +343,29 @@ def _header_path(line: str) -> tuple[str, ...]:
     return tuple(path)
 
 
+def _has(data: dict, key: str) -> bool:
+    node = data
+    for part in key.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return False
+        node = node[part]
+    return True
+
+
+def _insert_optional(lines: list[str], key: str, original: dict) -> tuple[list[str], dict]:
+    """Write an optional key the model text leaves out as the first line of its table, at the value its absence
+    means (``original``, the parsed text, gains the entry too). Returns the lines and their entries again."""
+    table, name = tuple(key.split(".")[:-1]), key.split(".")[-1]
+    at = next((i for i, line in enumerate(lines) if _HEADER.match(line) and not line.lstrip().startswith("[[")
+               and _header_path(line) == table), None)
+    if at is None:
+        raise ValueError(f"{key}: the model text has no [{'.'.join(table)}] table to write it in")
+    value, source = OPTIONAL_KEYS[key]
+    lines = lines[:at + 1] + [f"{name} = {{ value = {value!r}, source = {json.dumps(source)} }}\n"] + lines[at + 1:]
+    _lookup(original, ".".join(table))[name] = {"value": value, "source": source}
+    return lines, _entry_lines(lines)
+
+
 def _lookup(data: dict, key: str) -> dict:
     node = data
     for part in key.split("."):
@@ -342,9 +373,12 @@ def _lookup(data: dict, key: str) -> dict:
     return node
 
 
-def _numeric_keys(model: ModelParams) -> dict[str, float]:
-    """The model file's scalar numbers by dotted key (as written in the file, e.g. rpm), whole numbers excluded."""
-    return {p.key: p.value for p in model.provenance if isinstance(p.value, float)}
+def file_numbers(model: ModelParams) -> dict[str, float]:
+    """The model file's scalar numbers by dotted key (as written in the file, e.g. rpm), whole numbers excluded,
+    and the optional keys the file leaves out (:data:`~shfes_opt.components.sensor.OPTIONAL_KEYS`) at the value
+    their absence means."""
+    given = {p.key: p.value for p in model.provenance if isinstance(p.value, float)}
+    return {**{k: float(v) for k, (v, _) in OPTIONAL_KEYS.items()}, **given}
 
 
 def _read_parameter(params: Section, key: str, base: dict[str, float], model_name: str,
@@ -380,7 +414,7 @@ def _read_parameter(params: Section, key: str, base: dict[str, float], model_nam
                               source=f"lo: {lo_source}; hi: {hi_source}")
 
 
-def load_uncertainty(path: str | Path) -> Uncertainty:
+def load_uncertainty(path: str | Path, _depth: int = 0) -> Uncertainty:
     """Load and validate an uncertainty file.
 
     Parameters
@@ -394,22 +428,42 @@ def load_uncertainty(path: str | Path) -> Uncertainty:
         One line naming the file, the key and the value: unknown or missing keys, NaN, lo >= hi, a factor range
         without 1 or an offset range without 0, an end that puts the key outside its model range, a key that is
         not a numeric key of the named model file (or a model file that does not load).
+
+    ``[base] extends = "other.toml"`` (relative to this file, the same model) takes that file's parameters first
+    and adds this file's; the ``sha256`` is then of both files' hashes.
     """
     top, record, digest, name, description = open_parameter_file(path, "uncertainty", UNCERTAINTY_RANGES)
     b = top.section("base")
     model_name = b.string("model")
+    extends = b.string("extends") if b.has("extends") else None
+    inherited: tuple[UncertainParameter, ...] = ()
+    inherited_record: tuple[Provenance, ...] = ()
+    if extends is not None:
+        if _depth >= MAX_EXTENDS:
+            raise b.error("extends", extends, f"extends more than {MAX_EXTENDS} files deep (a cycle?)")
+        parent_path = Path(path).parent / extends
+        if not parent_path.is_file():
+            raise b.error("extends", extends, f"is not a file (a name relative to {Path(path).parent})")
+        parent = load_uncertainty(parent_path, _depth + 1)
+        if parent.model != model_name:
+            raise b.error("extends", extends, f"varies {parent.model}, not {model_name}")
+        inherited, inherited_record = parent.parameters, parent.provenance
+        digest = hashlib.sha256(f"{digest} extends {parent.sha256}".encode()).hexdigest()
     b.done()
     try:
         model = load_model(named_file(model_name))
     except InputError as exc:
         raise b.error("model", model_name, f"does not load: {exc}") from None
-    base = _numeric_keys(model)
+    base = file_numbers(model)
     params = top.section("parameters")
     keys = params.keys()
     if not keys:
         raise params.table_error("names no parameter to vary")
-    parameters = tuple(_read_parameter(params, key, base, model_name, record) for key in keys)
+    again = [k for k in keys if k in {q.key for q in inherited}]
+    if again:
+        raise params.error(again[0], again[0], f"is varied by {extends} already (an extending file adds keys)")
+    parameters = inherited + tuple(_read_parameter(params, key, base, model_name, record) for key in keys)
     params.done()
     top.done()
     return Uncertainty(name=name, description=description, path=str(path), sha256=digest, model=model_name,
-                       parameters=parameters, provenance=tuple(record))
+                       parameters=parameters, provenance=inherited_record + tuple(record))

@@ -46,6 +46,11 @@ def prepare(scenario: Scenario, model: ModelParams, controller: Controller, sche
         scenario = replace(scenario, duration_s=float(duration_s))
     if model.catcher is None:
         raise ValueError(f"{model.path}: the model has no [catcher] table (the simulation needs the catcher bearing)")
+    sn = model.sensor
+    if sn.latency_s != 0.0 or sn.speed_estimate_factor != 1.0:
+        raise ValueError(f"{model.path}: sensor.latency_s = {sn.latency_s!r}, sensor.speed_estimate_factor = "
+                         f"{sn.speed_estimate_factor!r}: the simulator runs the controller's own delay (whole samples) "
+                         "and its notches at the true speed; it takes 0 and 1 (the linear analysis takes any)")
     clearance = model.catcher.radial_clearance_m
     if abs(scenario.initial_radial_m) >= clearance:
         raise InputError(scenario.path, "run.initial_radial_m", scenario.initial_radial_m,

@@ -148,7 +148,12 @@ def build_closed_loop(plant: Plant, controller: Controller) -> ClosedLoop:
 
     A parametric plant (:mod:`shfes_opt.system.parametric`), whose function takes its own parameters as an input
     ``p`` and gives its sensor gains as an output ``sensor_gain``, has them appended to the loop's tuning vector,
-    ``theta = [controller.pack(); p]``, and the controller's T_u2v (Eq. 21) follows those gains.
+    ``theta = [controller.pack(); p]``, and the controller's T_u2v (Eq. 21) follows those gains (and its sensor
+    latency and speed estimate, outputs ``sensor_latency`` and ``speed_estimate``, the controller's extra dead time
+    and notch speed).
+
+    The plant's sensor chain: the controller's dead time is its own plus ``sensor.latency_s``, and its tracking
+    notches see the speed ``sensor.speed_estimate_factor`` x omega (the plant itself turns at omega).
     """
     n_p, n_c = plant.layout.n, controller.n_states
     n_ctrl = len(controller.parameter_names())
@@ -168,7 +173,11 @@ def build_closed_loop(plant: Plant, controller: Controller) -> ClosedLoop:
     u = sensed["u_sensor"]
     e = u + d_in - u_target
     scale = 1.0 / sensed["sensor_gain"] if n_extra else sensor_scaling(plant.model.sensor.gains())
-    xc_dot, v_raw = ctrl.ode(xc, scale * e, omega)
+    sn = plant.model.sensor
+    latency, estimate = ((sensed["sensor_latency"], sensed["speed_estimate"]) if n_extra
+                         else (sn.latency_s, sn.speed_estimate_factor))
+    omega_c = omega if isinstance(estimate, float) and estimate == 1.0 else estimate * omega
+    xc_dot, v_raw = ctrl.ode(xc, scale * e, omega_c, latency)
     v_cmd = clip(v_raw, np.full(5, controller.digital.dac_limit_v))
     res = plant.function(x=xp, v_cmd=v_cmd, runout=runout, f_imbalance=f_imb, omega=omega, d_eddy=d_eddy, **extra)
     xdot = ca.vertcat(res["xdot"], xc_dot)

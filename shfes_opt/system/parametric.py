@@ -10,7 +10,9 @@ costs a linearisation (:meth:`ParametricLoop.at`), not a housing FEM, a reductio
 How each key enters
 -------------------
 Exact (the loop equals the rebuilt plant's to round-off): bearing K_p and K_i (Eq. 5, linear), coil L and R
-(Eq. 16-18), sensor sensitivity (Eq. 19, and the controller's T_u2v of Eq. 21, which
+(Eq. 16-18), the sensor chain's latency and speed estimate (the controller's dead time and notch speed,
+:func:`~shfes_opt.system.closedloop.build_closed_loop`), sensor sensitivity (Eq. 19, and the controller's T_u2v
+of Eq. 21, which
 :func:`~shfes_opt.system.closedloop.build_closed_loop` takes from the drawn model's gains, so it follows the draw;
 the loop's poles therefore do not depend on this key), the rotor's It (Eq. 14), and the housing damping
 (zeta_1, zeta_2, floor: Eq. 9's Rayleigh ratio, floored) while the housing's stiffness and mass keys are nominal:
@@ -75,7 +77,7 @@ from shfes_opt.components.eddy import EddyFit, fit_eddy, fit_errors, target_resp
 from shfes_opt.components.housing import _modal_damping_matrix, rayleigh_coefficients
 from shfes_opt.control.controller import Controller
 from shfes_opt.inputs.model import ModelParams
-from shfes_opt.inputs.uncertainty import Uncertainty
+from shfes_opt.inputs.uncertainty import Uncertainty, file_numbers
 from shfes_opt.numerics.vectfit import fit_residues
 from shfes_opt.system.closedloop import (
     ClosedLoop,
@@ -92,7 +94,8 @@ COIL_KEYS = tuple(f"amplifier.{g}.{q}" for g in GROUPS for q in ("inductance_h",
 HOUSING_STIFFNESS_KEYS = ("housing.i_beam_stiffness_factor", "housing.solid_stiffness_factor")
 HOUSING_KEYS = HOUSING_STIFFNESS_KEYS + ("housing.added_mass_kg", "housing.damping_zeta_1",
                                          "housing.damping_zeta_2", "housing.damping_floor_zeta")
-OTHER_KEYS = ("sensor.sensitivity_v_per_m", "rotor.transverse_inertia_kg_m2")
+OTHER_KEYS = ("sensor.sensitivity_v_per_m", "rotor.transverse_inertia_kg_m2", "sensor.latency_s",
+              "sensor.speed_estimate_factor")
 #: The model options a parametric plant is built for.
 OPTIONS = {"housing": "flexible", "eddy": "fitted", "amplifier": "coil", "sensor": "filtered"}
 #: Relative step of the central differences of the reduced subspace's projector [-]: its truncation error
@@ -494,7 +497,7 @@ def build_parametric_loop(model: ModelParams, uncertainty: Uncertainty, controll
     opts = {k: getattr(model.options, k) for k in OPTIONS}
     if opts != OPTIONS:
         raise ValueError(f"parametric loop: model {model.path} has options {opts}; only {OPTIONS} are built")
-    file_values = {p.key: p.value for p in model.provenance}
+    file_values = file_numbers(model)
     for k in uncertainty.keys:
         if not math.isclose(file_values[k], _base_value(model, k), rel_tol=1e-15):
             raise ValueError(f"parametric loop: {k} is {file_values[k]!r} in {model.path} but "
@@ -574,9 +577,13 @@ def build_parametric_loop(model: ModelParams, uncertainty: Uncertainty, controll
 
     xdot = ca.vertcat(v_f, a_f, v_h, a_h, x_eddy_dot, di_dt, u_dot)
     p_raw = ca.vertcat(p, h_sym)
+    # the sensor chain's latency and speed estimate reach the controller (build_closed_loop) as outputs
+    latency = ca.SX(vals("sensor.latency_s")) + 0 * p[0]
+    estimate = ca.SX(vals("sensor.speed_estimate_factor")) + 0 * p[0]
     raw_function = ca.Function("parametric_plant_raw", [x, v_cmd, runout, f_imb, omega, d_eddy, p_raw],
-                               [xdot, u_s, v_amp, i_coil, q_f, q_bearing, f_em, gains],
-                               [*INPUT_NAMES, "p"], [*OUTPUT_NAMES, "sensor_gain"])
+                               [xdot, u_s, v_amp, i_coil, q_f, q_bearing, f_em, gains, latency, estimate],
+                               [*INPUT_NAMES, "p"], [*OUTPUT_NAMES, "sensor_gain", "sensor_latency",
+                                                     "speed_estimate"])
     signals = ca.vertcat(x, v_cmd, runout, f_imb, d_eddy)
     jac = lambda out, wrt: ca.substitute(ca.jacobian(out, wrt), signals, ca.DM.zeros(signals.numel()))
     raw_linear = ca.Function(
