@@ -107,7 +107,17 @@ def test_the_implementation_box_extends_the_plant_box_and_draws_write_the_keys()
     assert text.count("latency_s = { value = 5e-05") == 1 and "drawn from tuning/uncertainty-implementation" in text
 
 
+def test_a_box_scale_narrows_the_plant_spread_and_leaves_the_implementation_ranges():
+    box = load_uncertainty(named_file(BOX))
+    tenth = box.scaled(0.1)
+    np.testing.assert_array_equal(tenth.lo[26:], box.lo[26:])
+    np.testing.assert_array_equal(tenth.hi[26:], box.hi[26:])
+    np.testing.assert_allclose(tenth.hi[:26] - tenth.nominal()[:26], 0.1 * (box.hi[:26] - box.nominal()[:26]))
+    assert [q.scales for q in box.parameters] == [True] * 26 + [False, False]
+
+
 @pytest.mark.parametrize("edit, says", [
+    (("distribution = \"uniform\"\nscales = false", "distribution = \"uniform\"\nscales = 1"), "scales"),
     (('extends = "uncertainty.toml"', 'extends = "no-such.toml"'), "extends"),
     (('[parameters."sensor.latency_s"]', '[parameters."bearing.kp_tilt_n_m_per_rad"]'), "varied by"),
     (('lo = { value = 0.0, source', 'lo = { value = -1.0e-4, source'), "latency_s"),

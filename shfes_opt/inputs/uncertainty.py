@@ -15,6 +15,7 @@ key::
     lo = { value = 0.9, source = "assumed: ..." }
     hi = { value = 1.1, source = "assumed: ..." }
     distribution = "uniform"                # or "normal": the range as +-3 sigma about its middle, truncated
+    scales = false                          # optional (default true): a box scale leaves this range as it is
 
 (``model`` sits in ``[base]`` because the file's ``[uncertainty]`` table holds the name and description only,
 as every parameter file's meta table.)
@@ -89,6 +90,9 @@ class UncertainParameter:
         to [lo, hi].
     source
         Where the range came from: the sources of lo and hi.
+    scales
+        Whether :meth:`Uncertainty.scaled` narrows the range (the file's ``scales = false``: a range that is a
+        requirement, such as the digital loop's delay, not a spread about a nominal point to narrow).
     """
 
     key: str
@@ -97,6 +101,7 @@ class UncertainParameter:
     hi: float
     distribution: str
     source: str
+    scales: bool = True
 
     @property
     def nominal(self) -> float:
@@ -167,14 +172,15 @@ class Uncertainty:
         """The box shrunk (or kept, ``scale`` 1) about its nominal point: each range ``nominal + scale (lo -
         nominal)`` to ``nominal + scale (hi - nominal)``, same kinds and distributions; named ``<name> x<scale>``
         so that draws and reports say which box they came from (the file on disk is the whole box); ``scale``
-        records the product of the scalings from the file's box."""
+        records the product of the scalings from the file's box. A parameter whose file says ``scales = false``
+        keeps its range."""
         if not 0.0 < float(scale) <= 1.0:
             raise ValueError(f"scaled: scale = {scale!r}: must be in (0, 1]")
         s = float(scale)
         params = tuple(dataclasses.replace(q, lo=q.nominal + s * (q.lo - q.nominal),
                                            hi=q.nominal + s * (q.hi - q.nominal),
                                            source=f"{q.source} (the box scaled by {s:g} about nominal)")
-                       for q in self.parameters)
+                       if q.scales else q for q in self.parameters)
         if s == 1.0:
             return self
         base = self.name.removesuffix(f" x{self.scale:g}")
@@ -394,6 +400,9 @@ def _read_parameter(params: Section, key: str, base: dict[str, float], model_nam
     hi = sec.number("hi")
     hi_source = record[-1].source
     distribution = sec.string("distribution", DISTRIBUTIONS)
+    scales = sec.raw("scales") if sec.has("scales") else True
+    if not isinstance(scales, bool):
+        raise sec.error("scales", scales, "must be true or false (whether a box scale narrows the range)")
     sec.done()
     if hi <= lo:
         raise sec.error("hi", hi, f"must exceed lo = {lo!r} (an empty range varies nothing: leave the key out)")
@@ -411,7 +420,7 @@ def _read_parameter(params: Section, key: str, base: dict[str, float], model_nam
         if bad:
             raise sec.error(end, x, f"gives {key} = {value:g} ({kind} of {base[key]:g}), {bad}")
     return UncertainParameter(key=key, kind=kind, lo=lo, hi=hi, distribution=distribution,
-                              source=f"lo: {lo_source}; hi: {hi_source}")
+                              source=f"lo: {lo_source}; hi: {hi_source}", scales=scales)
 
 
 def load_uncertainty(path: str | Path, _depth: int = 0) -> Uncertainty:
