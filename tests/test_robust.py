@@ -191,7 +191,8 @@ def test_a_committed_certificate_is_of_the_committed_file_and_its_bound_is_the_e
     assert hashlib.sha256((s.DATA / line[1]).read_bytes()).hexdigest() == rep["file_sha256"]
     opt = {w: line[i + 1] for i, w in enumerate(line[:-1]) if w.startswith("--")}
     assert rep["draws"] == int(opt["--draws"]) and rep["seed"] == int(opt.get("--seed", 0))
-    claims = s.load_controller(s.DATA / line[1]).claims
+    target = s.DATA / line[1]
+    claims = (s.load_schedule(target) if target.suffix == ".json" else s.load_controller(target)).claims
     assert rep["box_scale"] == float(opt.get("--box-scale", claims.get("box_scale", 1.0)))
     rows = (out / "draws.csv").read_text().splitlines()[1:]
     assert len(rows) == rep["draws"] == rep["checked"] + rep["refused"]

@@ -66,3 +66,50 @@ def test_shfes_schedule_robust_needs_a_spec_that_names_its_uncertainty(tmp_path,
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "names no uncertainty" in err[0]
     assert not (tmp_path / "o").exists()
+
+
+ROBUST = DATA / "results" / "schedule-2500-5000-robust"
+
+
+@pytest.mark.skipif(not (ROBUST / "schedule.json").exists(), reason="no committed robust schedule")
+def test_the_committed_robust_schedule_claims_its_box_and_worst_plants_and_starts_from_the_chain():
+    """results/schedule-2500-5000-robust: its claims name the spec's uncertainty file and box scale and exactly
+    the worst plants in its folder, each holding the base model's values at the point robust.json reports (inside
+    the scaled box); its design speeds are those of the chain schedule it was warm-started from, whose file
+    hash it records; its spec is today's tuning/schedule-robust.toml; the last round found no violating plant."""
+    import hashlib
+    import json
+
+    from shfes_opt.inputs.data import record_name
+    from shfes_opt.inputs.model import load_model
+    from shfes_opt.inputs.uncertainty import load_uncertainty
+    from shfes_opt.tuning.schedule import load_schedule
+    from shfes_opt.tuning.spec import load_spec
+    spec = load_spec(SPEC)
+    sched = load_schedule(ROBUST / "schedule.json")
+    claims = sched.claims
+    assert claims["uncertainty"] == record_name(spec.uncertainty) == "tuning/uncertainty.toml"
+    assert claims["box_scale"] == spec.box_scale == 0.1
+    files = sorted(p.relative_to(ROBUST).as_posix() for p in (ROBUST / "worst").glob("*.toml"))
+    assert sorted(claims["worst_plants"]) == files and files
+    chain = DATA / "results" / "schedule-2500-5000" / "schedule.json"
+    np.testing.assert_array_equal(sched.design_rpm, load_schedule(chain).design_rpm)
+    body = json.loads((ROBUST / "schedule.json").read_text())
+    assert body["start_schedule_sha256"] == hashlib.sha256(chain.read_bytes()).hexdigest()
+    assert body["spec_sha256"] == spec.sha256
+    assert (ROBUST / "spec.toml").read_bytes() == SPEC.read_bytes()
+    rep = json.loads((ROBUST / "robust.json").read_text())
+    assert rep["robust_as_far_as_searched"] and rep["box_scale"] == 0.1
+    last = rep["rounds"][-1]
+    assert last["schedule_passed"] and last["violations"] == []
+    unc = load_uncertainty(DATA / "tuning" / "uncertainty.toml").scaled(spec.box_scale)
+    base = load_model(unc.model_path())
+    points = {row["file"]: row["x"] for row in last["search"] if row["file"]}
+    assert sorted(points) == files
+    for f, xd in points.items():
+        x = np.array([xd[k] for k in unc.keys])
+        assert np.all(x >= unc.lo - 1e-12) and np.all(x <= unc.hi + 1e-12), f
+        want = unc.values(base, x)
+        got = unc.values(load_model(ROBUST / f), unc.nominal())
+        for k in unc.keys:
+            assert got[k] == pytest.approx(want[k], rel=1e-12), (f, k)

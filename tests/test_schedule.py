@@ -184,16 +184,18 @@ def test_committed_schedule_was_made_from_the_committed_files():
     assert set(rep["verification"]["plants"]) == {"nominal", "weak (+-0.1)", "strong (+-0.1)"}
 
 
-def test_committed_schedule_verdict_survives_refining_the_model(model, capsys):
+@pytest.mark.parametrize("folder", [SCHEDULE, pytest.param(SCHEDULE.parent / "schedule-2500-5000-robust",
+                                                             marks=pytest.mark.slow)], ids=lambda f: f.name)
+def test_committed_schedule_verdict_survives_refining_the_model(model, capsys, folder):
     """The interpolated schedule every 10 rpm over 2500-5000 rpm with eddy fit orders 6 and 12 (fitted and exact
     eddy response), and with the full 144-DOF housing midway between design points, where interpolation is
-    least like any tuned point."""
+    least like any tuned point: the chain schedule (default run) and the robust one (slow, the same test)."""
     from shfes_opt.analysis.metrics import speed_metrics
     from shfes_opt.system.closedloop import build_closed_loop
     from shfes_opt.system.plant import build_plant
     from shfes_opt.tuning.spec import load_spec
     peak_limit = load_spec(ROOT / "tuning" / "schedule.toml").peak_limit     # the spec's zone-A bound
-    path = SCHEDULE / "schedule.json"
+    path = folder / "schedule.json"
     for order in ("6", "12"):
         assert check_main([str(path), "--claimed", "--eddy-order", order]) == 0
     capsys.readouterr()

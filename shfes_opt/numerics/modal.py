@@ -291,7 +291,7 @@ class ModalTransfer:
 
 
 #: :func:`diagonal_peaks`' pruning: after the first zoom level, candidates below this fraction of their channel's
-#: best so far are zoomed no further (its docstring says why 0.9 cannot drop the peak).
+#: best so far are zoomed no further (its docstring says why 0.9 moves a peak by no more than the zoom's accuracy).
 PRUNE = 0.9
 
 
@@ -314,9 +314,10 @@ def diagonal_peaks(transfer: ModalTransfer, poles: np.ndarray, *, w_min: float, 
     lone resonance by no more than the first level's sampling leaves: r/(jw - lambda) on a smooth background traces
     a circle as w crosses it, and a sample within 2/7 |Re lambda| of the peak (the first level's half spacing) is
     at least cos(atan(2/7)) = 0.961 of it. A sharper resonance inside a candidate's window is a candidate of its
-    own (a lightly damped pole), zoomed in its own window; so pruning at :data:`PRUNE` = 0.9 changes a peak by at
-    most the zoom's own accuracy, 1e-6 (tested against ``prune=None``, which zooms every candidate: at most 6e-8
-    relative over the committed results' checks, 7x less time in this function).
+    own (a lightly damped pole kept by the same rule as without pruning), zoomed in its own window; so pruning at
+    :data:`PRUNE` = 0.9 changes a peak by at most the zoom's own accuracy, 1e-6 (tested against ``prune=None``,
+    which zooms every candidate: at most 6e-8 relative over the committed results' checks, and 7-9x less time in
+    this function, ``benchmarks/bench_peaks.py``).
 
     With ``local`` each channel's entry is instead the list of its refined local maxima ``(w, |G_kk|)``
     (candidates that converged to one maximum, within 1e-4 in frequency, merged), largest first.

@@ -185,8 +185,7 @@ def _read(path: str) -> bytes:
 def schedule(from_rpm: float = 2500.0, to_rpm: float = 5000.0, step_rpm: float = 250.0, *,
              spec: TuningSpec | PathLike = SCHEDULE_SPEC, model: ModelParams | PathLike | None = None,
              jobs: int = 1, max_iter: int | None = None, progress: TextIO | None = None,
-             require_corners: bool = False, warm: GainSchedule | None = None,
-             extra_claims: dict | None = None) -> ScheduleResult:
+             require_corners: bool = False, warm: GainSchedule | None = None) -> ScheduleResult:
     """Tune a gain schedule over ``from_rpm``..``to_rpm`` [rpm] with design points every ``step_rpm`` [rpm] and
     verify it every 10 rpm.
 
@@ -211,8 +210,6 @@ def schedule(from_rpm: float = 2500.0, to_rpm: float = 5000.0, step_rpm: float =
         (which must be two of them; ``step_rpm`` is then unused) are the design points, each tuned from its own
         point with the spec's ``neighbour_max_iter`` (no chain: the points are independent, ``jobs`` processes
         share them).
-    extra_claims : dict, optional
-        Claims beyond the range, floors and model (a robust schedule's box and worst plants).
 
     Returns
     -------
@@ -271,8 +268,7 @@ def schedule(from_rpm: float = 2500.0, to_rpm: float = 5000.0, step_rpm: float =
     return ScheduleResult(**partial, wall_s=time.perf_counter() - t0, refinements_rpm=tuple(refinements),
                           gains=None if failure else sched, grid_rpm=grid, verdicts=verdicts, floors=floors,
                           failure=tuple(failure), nominal_loop=plants[0][1], corner_verdicts=corners,
-                          corner_step_rpm=CORNER_STEP_RPM if corners else None, require_corners=require_corners,
-                          extra_claims=dict(extra_claims or {}))
+                          corner_step_rpm=CORNER_STEP_RPM if corners else None, require_corners=require_corners)
 
 
 def _warm_points(designs, spec, model, base, warm: GainSchedule, jobs: int, max_iter: int | None, done,
