@@ -113,3 +113,17 @@ def test_the_committed_robust_schedule_claims_its_box_and_worst_plants_and_start
         got = unc.values(load_model(ROBUST / f), unc.nominal())
         for k in unc.keys:
             assert got[k] == pytest.approx(want[k], rel=1e-12), (f, k)
+
+
+def test_shfes_schedule_robust_that_runs_out_says_so_and_writes_nothing(monkeypatch, tmp_path, capsys):
+    """The command's end (cli.robust.finish_rounds, shared with shfes-tune --robust): a line per round with its
+    violations, the reason it is not robust, exit 1 and no folder."""
+    import shfes_opt.cli.schedule as cli
+    monkeypatch.setattr(rs, "schedule", lambda *a, **k: _schedule("g"))
+    monkeypatch.setattr(rs, "worst_case", lambda *a, **k: _search([("sensitivity_tilt", (1.0,) * 26)]))
+    monkeypatch.setattr(cli, "robust_schedule", lambda *a, **k: rs.robust_schedule(spec=SPEC, rounds=1))
+    assert cli.main(["--robust", "--spec", str(SPEC), "--out", str(tmp_path / "o"), "--quiet"]) == 1
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith("  round 1: 3 plants, 2 design points") and "sensitivity_tilt +0.1 at 3000 rpm" in out[0]
+    assert "not robust over shfes-100kwh-box x0.1" in out[1] and "rounds exhausted with violating plants" in out[1]
+    assert not (tmp_path / "o").exists()

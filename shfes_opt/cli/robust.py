@@ -163,6 +163,27 @@ def check_box_range(file: str, uncertainty: str, from_rpm: float | None, to_rpm:
     check_grid(f"{file}: range", plan.from_rpm, plan.to_rpm, step)
 
 
+def finish_rounds(prog: str, result, out, round_line) -> int:
+    """The end of a ``--robust`` design command (``shfes-tune``, ``shfes-schedule``), inside its folder lock: one
+    line per round (``round_line(round)``, then the round's violations), then either why it is not robust (exit 1,
+    nothing written; an unmet last design's own failure lines after it) or the folder written (exit 0)."""
+    for k, rnd in enumerate(result.rounds):
+        print(f"  round {k + 1}: {len(rnd.plants)} plants, {round_line(rnd)}"
+              + "".join(f"; {n} {v:+.4g} at {sp:g} rpm" for n, v, sp, _ in rnd.violations))
+    if not result.robust:
+        stopped = result.summary()["stopped"]
+        print(f"{prog} --robust: not robust over {result.uncertainty.name} as far as searched "
+              f"({len(result.rounds)} rounds; nothing written): {stopped['reason']}")
+        for line in stopped.get("failure", ()):
+            print(line)
+        return 1
+    with stage("summarising and writing the result"):
+        write_folder(out, result.files())
+    print(f"{prog} --robust: the worst plants found over {result.uncertainty.name} meet every goal (a search: lower "
+          f"bounds on the worst case; shfes-robust certifies); wrote {out}")
+    return 0
+
+
 def _value(v: float | None) -> str:
     return "n/a" if v is None else f"{v:.4g}"
 

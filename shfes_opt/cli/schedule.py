@@ -25,6 +25,7 @@ import sys
 from pathlib import Path
 
 from shfes_opt.cli import Parser, UsageError, check_grid, check_speed, run, stage
+from shfes_opt.cli.robust import finish_rounds
 from shfes_opt.inputs.data import DEFAULT_MODEL, SCHEDULE_SPEC, record_name
 from shfes_opt.inputs.model import load_model
 from shfes_opt.numerics.parallel import single_blas_thread
@@ -117,23 +118,9 @@ def _robust(args, spec, out: Path) -> int:
         with stage("robust schedule: scheduling and searching the worst plants"):
             r = robust_schedule(args.lo, args.hi, args.step, spec=spec, jobs=args.jobs, max_iter=args.max_iter,
                                 progress=None if args.quiet else sys.stderr)
-        for k, rnd in enumerate(r.rounds):
-            s = rnd.schedule
-            print(f"  round {k + 1}: {len(rnd.plants)} plants, {len(s.points)} design points, "
-                  + ("schedule verified" if s.passed else "schedule not met") + f" ({s.wall_s:.0f} s)"
-                  + "".join(f"; {n} {v:+.4g} at {sp:g} rpm" for n, v, sp, _ in rnd.violations))
-        if not r.robust:
-            last = r.rounds[-1]
-            print(f"shfes-schedule --robust: not robust over {r.uncertainty.name} as far as searched "
-                  f"({len(r.rounds)} rounds; nothing written): {r.summary()['stopped']['reason']}")
-            if not last.schedule.passed:
-                print("\n".join(last.schedule.failure))
-            return 1
-        with stage("summarising and writing the result"):
-            write_folder(out, r.files())
-    print(f"shfes-schedule --robust: the worst plants found over {r.uncertainty.name} meet every goal (a search: "
-          f"lower bounds on the worst case; shfes-robust certifies); wrote {out}")
-    return 0
+        return finish_rounds("shfes-schedule", r, out, lambda rnd: (
+            f"{len(rnd.schedule.points)} design points, "
+            + ("schedule verified" if rnd.schedule.passed else "schedule not met") + f" ({rnd.schedule.wall_s:.0f} s)"))
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ import sys
 from pathlib import Path
 
 from shfes_opt.cli import Parser, UsageError, check_speed, run, stage
+from shfes_opt.cli.robust import finish_rounds
 from shfes_opt.inputs.data import DEFAULT_MODEL, DEFAULT_SPEC, record_name
 from shfes_opt.inputs.model import load_model
 from shfes_opt.numerics.parallel import single_blas_thread
@@ -96,19 +97,9 @@ def _robust(args, spec, out: Path) -> int:
     with locked_out_folder(out), single_blas_thread():
         with stage("robust tuning: tuning and searching the worst plants"):
             r = robust_tune(spec=spec, max_iter=args.max_iter, progress=None if args.quiet else sys.stderr)
-        for k, rnd in enumerate(r.rounds):
-            print(f"  round {k + 1}: {len(rnd.plants)} plants, tune {rnd.tune.status} ({rnd.tune.iterations} "
-                  f"iterations, {'met' if rnd.tune.passed else f'{len(rnd.tune.failing)} constraints not met'})"
-                  + "".join(f"; {n} {v:+.4g} at {sp:g} rpm" for n, v, sp, _ in rnd.violations))
-        if not r.robust:
-            print(f"shfes-tune --robust: not robust over {r.uncertainty.name} as far as searched ({len(r.rounds)} "
-                  f"rounds; nothing written): {r.summary()['stopped']['reason']}")
-            return 1
-        with stage("summarising and writing the result"):
-            write_folder(out, r.files())
-    print(f"shfes-tune --robust: the worst plants found over {r.uncertainty.name} meet every goal (a search: lower "
-          f"bounds on the worst case; shfes-robust certifies); wrote {out}")
-    return 0
+        return finish_rounds("shfes-tune", r, out, lambda rnd: (
+            f"tune {rnd.tune.status} ({rnd.tune.iterations} iterations, "
+            + ("met)" if rnd.tune.passed else f"{len(rnd.tune.failing)} constraints not met)")))
 
 
 def _say_not_met(result: TuneResult) -> None:

@@ -20,20 +20,23 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, TextIO
+from typing import Any, ClassVar, TextIO
 
-from shfes_opt.inputs.data import SCHEDULE_SPEC, record_name
+from shfes_opt.inputs.data import SCHEDULE_SPEC
 from shfes_opt.inputs.model import load_model
-from shfes_opt.inputs.params import read_input_file
 from shfes_opt.inputs.uncertainty import Uncertainty
 from shfes_opt.numerics.parallel import single_blas_thread
-from shfes_opt.output.files import json_bytes
 from shfes_opt.tuning.claims import spec_floors
 from shfes_opt.tuning.spec import TuningSpec, load_spec
-from shfes_opt.workflows.common import PathLike, Result
-from shfes_opt.workflows.robust_tune import DrawnPlant, resolve_uncertainty, violations_of
+from shfes_opt.workflows.common import PathLike
+from shfes_opt.workflows.robust_tune import (
+    DrawnPlant,
+    RobustRounds,
+    add_violating,
+    resolve_uncertainty,
+    violations_of,
+)
 from shfes_opt.workflows.schedule import ScheduleResult, schedule
-from shfes_opt.workflows.tune import NotMet
 from shfes_opt.workflows.worstcase import WorstCaseResult, worst_case
 
 
@@ -62,52 +65,17 @@ class ScheduleRound:
 
 
 @dataclass(frozen=True)
-class RobustScheduleResult(Result):
-    """The rounds, and the last one's schedule; saved (its folder and ``robust.json``) only when :attr:`robust`,
-    else :class:`~shfes_opt.workflows.tune.NotMet`."""
+class RobustScheduleResult(RobustRounds):
+    """The rounds of :func:`robust_schedule`; saved as the last round's schedule folder (with ``robust.json``)
+    only when robust (:class:`~shfes_opt.workflows.robust_tune.RobustRounds`)."""
 
-    rounds: tuple[ScheduleRound, ...]
-    uncertainty: Uncertainty = field(repr=False)
+    what: ClassVar[str] = "robust schedule"
 
-    @property
-    def robust(self) -> bool:
-        """The last round's schedule passed and its search found no violating plant."""
-        last = self.rounds[-1]
-        return last.schedule.passed and last.search is not None and not last.violations
+    def design(self, rnd: ScheduleRound) -> ScheduleResult:
+        return rnd.schedule
 
-    def summary(self) -> dict[str, Any]:
-        last = self.rounds[-1]
-        stop = None if self.robust else (
-            {"reason": "the schedule did not meet its spec", "failure": list(last.schedule.failure[:20])}
-            if not last.schedule.passed else
-            {"reason": "rounds exhausted with violating plants",
-             "violations": [{"row": n, "value": v, "speed_rpm": s, "x": dict(zip(self.uncertainty.keys, x))}
-                            for n, v, s, x in last.violations]})
-        return {"robust_as_far_as_searched": self.robust, "uncertainty": record_name(self.uncertainty.path),
-                "box": self.uncertainty.name, "box_scale": self.uncertainty.scale,
-                "rounds": [r.to_dict() for r in self.rounds], "stopped": stop,
-                "note": "the search gives lower bounds on the worst case; the Monte Carlo is the certificate"}
-
-    def files(self) -> dict[str, bytes]:
-        """The last round's schedule folder, its ``schedule.json`` claiming the box (``uncertainty``,
-        ``box_scale``) and the worst plants its search found (``worst_plants``: ``worst/<row>.toml``, written here,
-        which ``shfes-check --claimed`` checks), the uncertainty file and ``robust.json``; :class:`NotMet` unless
-        :attr:`robust`."""
-        if not self.robust:
-            raise NotMet(f"robust schedule over {self.uncertainty.name}: not robust as far as searched "
-                         f"({len(self.rounds)} rounds); nothing to save")
-        last = self.rounds[-1]
-        worst = last.search.models()
-        sched = dataclasses.replace(last.schedule, extra_claims={
-            "uncertainty": record_name(self.uncertainty.path), "box_scale": float(self.uncertainty.scale),
-            "worst_plants": sorted(worst)})
-        return {**sched.files(), **worst, "uncertainty.toml": read_input_file(self.uncertainty.path),
-                "robust.json": json_bytes(self.summary())}
-
-    def plot(self) -> dict[str, Any]:
-        if not self.robust:
-            raise NotMet(f"robust schedule over {self.uncertainty.name}: not robust; nothing to plot")
-        return self.rounds[-1].schedule.plot()
+    def unmet(self, rnd: ScheduleRound) -> dict[str, Any]:
+        return {"reason": "the schedule did not meet its spec", "failure": list(rnd.schedule.failure[:20])}
 
 
 @single_blas_thread()
@@ -144,11 +112,7 @@ def robust_schedule(from_rpm: float = 2500.0, to_rpm: float = 5000.0, step_rpm: 
         say(f"round {k + 1}: {len(rnd.violations)} rows violated at the worst plants found")
         if not rnd.violations:
             break
-        seen = {p.x for p in added}
-        for name, _, _, x in rnd.violations:
-            if x not in seen:
-                seen.add(x)
-                added.append(DrawnPlant(f"worst {name} (round {k + 1})", unc, x))
+        add_violating(added, rnd, unc, k + 1)
         warm = s.gains
     return RobustScheduleResult(tuple(done), unc)
 

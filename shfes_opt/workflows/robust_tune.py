@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any, TextIO
+from typing import Any, ClassVar, TextIO
 
 import numpy as np
 
@@ -125,32 +125,35 @@ class Round:
 
 
 @dataclass(frozen=True)
-class RobustTuneResult(Result):
-    """The rounds, and the last passing tune (``result``; None when no round's tune passed). Saved (the last
-    tune's folder and ``robust.json``) only when :attr:`robust`; else :class:`~shfes_opt.workflows.tune.NotMet`."""
+class RobustRounds(Result):
+    """Rounds of a design and its worst-case search over a box: what a robust tune and a robust schedule share.
+    Saved (the last round's design folder, claiming the box and the worst plants its search found, and
+    ``robust.json``) only when :attr:`robust`; else :class:`~shfes_opt.workflows.tune.NotMet`. Subclasses say
+    which result a round designed (:meth:`design`) and why an unmet one stopped (:meth:`unmet`)."""
 
-    rounds: tuple[Round, ...]
+    rounds: tuple
     uncertainty: Uncertainty = field(repr=False)
+    #: what the rounds make, in messages
+    what: ClassVar[str] = "robust design"
 
-    @property
-    def result(self) -> TuneResult | None:
-        passing = [r.tune for r in self.rounds if r.tune.passed]
-        return passing[-1] if passing else None
+    def design(self, rnd) -> Any:
+        """The round's design result (a :class:`TuneResult` or a schedule's)."""
+        raise NotImplementedError
+
+    def unmet(self, rnd) -> dict[str, Any]:
+        """``robust.json``'s ``stopped`` when the round's design did not pass."""
+        raise NotImplementedError
 
     @property
     def robust(self) -> bool:
-        """The last round's tune passed and its search found no violating plant."""
+        """The last round's design passed and its search found no violating plant."""
         last = self.rounds[-1]
-        return last.tune.passed and last.search is not None and not last.violations
+        return self.design(last).passed and last.search is not None and not last.violations
 
     def summary(self) -> dict[str, Any]:
         last = self.rounds[-1]
         stop = None if self.robust else (
-            {"reason": "the tune did not meet its constraints" if last.tune.failing else
-             "the tune met its constraints at its design speeds but its re-verification fell short",
-             "failing": [n for n, _ in last.tune.failing[:10]],
-             "reverification_shortfalls": last.reverification_shortfalls}
-            if not last.tune.passed else
+            self.unmet(last) if not self.design(last).passed else
             {"reason": "rounds exhausted with violating plants",
              "violations": [{"row": n, "value": v, "speed_rpm": s, "x": dict(zip(self.uncertainty.keys, x))}
                             for n, v, s, x in last.violations]})
@@ -160,26 +163,57 @@ class RobustTuneResult(Result):
                 "note": "the search gives lower bounds on the worst case; the Monte Carlo is the certificate"}
 
     def files(self) -> dict[str, bytes]:
-        """The last round's tune folder, its controller claiming the box (``uncertainty``, ``box_scale``) and the
-        worst plants its search found (``worst_plants``: ``worst/<row>.toml``, written here, which
-        ``shfes-check --claimed`` checks), the uncertainty file and ``robust.json``; :class:`NotMet` unless
-        :attr:`robust`."""
+        """The last round's design folder, claiming the box (``uncertainty``, ``box_scale``) and the worst plants
+        its search found (``worst_plants``: ``worst/<row>.toml``, written here, which ``shfes-check --claimed``
+        checks), the uncertainty file and ``robust.json``; :class:`NotMet` unless :attr:`robust`."""
         if not self.robust:
-            raise NotMet(f"robust tuning over {self.uncertainty.name}: not robust as far as searched "
+            raise NotMet(f"{self.what} over {self.uncertainty.name}: not robust as far as searched "
                          f"({len(self.rounds)} rounds); nothing to save")
         last = self.rounds[-1]
         worst = last.search.models()
-        tune = dataclasses.replace(last.tune, extra_claims={
+        design = dataclasses.replace(self.design(last), extra_claims={
             "uncertainty": record_name(self.uncertainty.path), "box_scale": float(self.uncertainty.scale),
             "worst_plants": sorted(worst)})
-        return {**tune.files(), **worst, "uncertainty.toml": read_input_file(self.uncertainty.path),
+        return {**design.files(), **worst, "uncertainty.toml": read_input_file(self.uncertainty.path),
                 "robust.json": json_bytes(self.summary())}
 
     def plot(self) -> dict[str, Any]:
-        """The last round's tune's figures; :class:`NotMet` unless :attr:`robust`."""
+        """The last round's design's figures; :class:`NotMet` unless :attr:`robust`."""
         if not self.robust:
-            raise NotMet(f"robust tuning over {self.uncertainty.name}: not robust; nothing to plot")
-        return self.rounds[-1].tune.plot()
+            raise NotMet(f"{self.what} over {self.uncertainty.name}: not robust; nothing to plot")
+        return self.design(self.rounds[-1]).plot()
+
+
+def add_violating(added: list[DrawnPlant], rnd: Any, unc: Uncertainty, number: int) -> None:
+    """Append the worst plant of every row of round ``number`` (1-based) that violates its goal to ``added``,
+    each point once."""
+    seen = {p.x for p in added}
+    for name, _, _, x in rnd.violations:
+        if x not in seen:
+            seen.add(x)
+            added.append(DrawnPlant(f"worst {name} (round {number})", unc, x))
+
+
+@dataclass(frozen=True)
+class RobustTuneResult(RobustRounds):
+    """The rounds of :func:`robust_tune`, and the last passing tune (``result``; None when no round's tune
+    passed)."""
+
+    what: ClassVar[str] = "robust tuning"
+
+    def design(self, rnd: Round) -> TuneResult:
+        return rnd.tune
+
+    def unmet(self, rnd: Round) -> dict[str, Any]:
+        return {"reason": "the tune did not meet its constraints" if rnd.tune.failing else
+                "the tune met its constraints at its design speeds but its re-verification fell short",
+                "failing": [n for n, _ in rnd.tune.failing[:10]],
+                "reverification_shortfalls": rnd.reverification_shortfalls}
+
+    @property
+    def result(self) -> TuneResult | None:
+        passing = [r.tune for r in self.rounds if r.tune.passed]
+        return passing[-1] if passing else None
 
 
 @single_blas_thread()
@@ -217,12 +251,9 @@ def robust_tune(speed_rpm: float | None = None, *, spec: TuningSpec | PathLike =
         say(f"round {k + 1}: {len(rnd.violations)} rows violated at the worst plants found")
         if not rnd.violations:
             break
-        seen = {p.x for p in added}
-        for name, _, _, x in rnd.violations:
-            if x not in seen:
-                seen.add(x)
-                added.append(DrawnPlant(f"worst {name} (round {k + 1})", unc, x))
+        add_violating(added, rnd, unc, k + 1)
     return RobustTuneResult(tuple(done), unc)
 
 
-__all__ = ["ROUNDS", "DrawnPlant", "RobustTuneResult", "Round", "resolve_uncertainty", "robust_tune", "violations_of"]
+__all__ = ["ROUNDS", "DrawnPlant", "RobustRounds", "RobustTuneResult", "Round", "add_violating", "resolve_uncertainty",
+           "robust_tune", "violations_of"]
