@@ -176,8 +176,7 @@ def build_closed_loop(plant: Plant, controller: Controller) -> ClosedLoop:
     sn = plant.model.sensor
     latency, estimate = ((sensed["sensor_latency"], sensed["speed_estimate"]) if n_extra
                          else (sn.latency_s, sn.speed_estimate_factor))
-    omega_c = omega if isinstance(estimate, float) and estimate == 1.0 else estimate * omega
-    xc_dot, v_raw = ctrl.ode(xc, scale * e, omega_c, latency)
+    xc_dot, v_raw = ctrl.ode(xc, scale * e, estimate * omega, latency)      # CasADi folds 1.0 * omega to omega
     v_cmd = clip(v_raw, np.full(5, controller.digital.dac_limit_v))
     res = plant.function(x=xp, v_cmd=v_cmd, runout=runout, f_imbalance=f_imb, omega=omega, d_eddy=d_eddy, **extra)
     xdot = ca.vertcat(res["xdot"], xc_dot)

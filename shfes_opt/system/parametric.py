@@ -578,8 +578,7 @@ def build_parametric_loop(model: ModelParams, uncertainty: Uncertainty, controll
     xdot = ca.vertcat(v_f, a_f, v_h, a_h, x_eddy_dot, di_dt, u_dot)
     p_raw = ca.vertcat(p, h_sym)
     # the sensor chain's latency and speed estimate reach the controller (build_closed_loop) as outputs
-    latency = ca.SX(vals("sensor.latency_s")) + 0 * p[0]
-    estimate = ca.SX(vals("sensor.speed_estimate_factor")) + 0 * p[0]
+    latency, estimate = ca.SX(vals("sensor.latency_s")), ca.SX(vals("sensor.speed_estimate_factor"))
     raw_function = ca.Function("parametric_plant_raw", [x, v_cmd, runout, f_imb, omega, d_eddy, p_raw],
                                [xdot, u_s, v_amp, i_coil, q_f, q_bearing, f_em, gains, latency, estimate],
                                [*INPUT_NAMES, "p"], [*OUTPUT_NAMES, "sensor_gain", "sensor_latency",
