@@ -316,7 +316,7 @@ def diagonal_peaks(transfer: ModalTransfer, poles: np.ndarray, *, w_min: float, 
     at least cos(atan(2/7)) = 0.961 of it. A sharper resonance inside a candidate's window is a candidate of its
     own (a lightly damped pole kept by the same rule as without pruning), zoomed in its own window; so pruning at
     :data:`PRUNE` = 0.9 changes a peak by at most the zoom's own accuracy, 1e-6 (tested against ``prune=None``,
-    which zooms every candidate: at most 6e-8 relative over the committed results' checks, and 7-9x less time in
+    which zooms every candidate: at most 6e-8 relative over the committed results' checks, and 6.5-9x less time in
     this function, ``benchmarks/bench_peaks.py``).
 
     With ``local`` each channel's entry is instead the list of its refined local maxima ``(w, |G_kk|)``
