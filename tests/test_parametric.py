@@ -24,7 +24,7 @@ from shfes_opt.units import RPM
 
 SPEEDS_RPM = (0.0, 5000.0)
 EXACT_KEYS = ("bearing.kp_tilt_n_m_per_rad", "bearing.ki_radial_n_per_a", "amplifier.tilt.inductance_h",
-              "amplifier.axial.resistance_ohm", "sensor.sensitivity_v_per_m", "rotor.transverse_inertia_kg_m2",
+              "amplifier.axial.resistance_ohm", "sensor.sensitivity_factor", "rotor.transverse_inertia_kg_m2",
               "housing.damping_zeta_1", "housing.damping_zeta_2", "housing.damping_floor_zeta")
 HOUSING_KEYS = ("housing.i_beam_stiffness_factor", "housing.solid_stiffness_factor", "housing.added_mass_kg")
 #: Closed-loop poles below 1 kHz, parametric against rebuilt, at the housing corners: the measured worst

@@ -95,7 +95,7 @@ def test_every_range_has_a_reason_and_spans_orders_of_magnitude():
     """Ranges are physical bounds, not the default plus or minus a little: a positive range spans at least a
     decade, except those bounded by definition (ratios, fractions, phases)."""
     bounded_by_definition = re.compile(r"zeta|damping|magnitude|phase|headroom|spread|scale|floor|depth|harmonic|"
-                                       r"speed_estimate|"
+                                       r"speed_estimate|sensitivity_factor|"
                                        r"max_order|claims|variables|\.p$|\.d$|sample_rate")
     for table in (MODEL_RANGES, CONTROLLER_RANGES, SPEC_RANGES):
         for key, r in table.table.items():

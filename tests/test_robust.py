@@ -4,6 +4,7 @@ reproduces the failure through ``check``, a refused draw counted apart, and the 
 
 from __future__ import annotations
 
+import csv
 import json
 import re
 from pathlib import Path
@@ -115,7 +116,10 @@ def test_the_command_writes_the_folder_and_exits_1_on_a_failing_draw(tmp_path, c
     out = tmp_path / "mc"
     assert main([str(TARGET), "--draws", "3", "--from", "4990", "--to", "5000", "--out", str(out), "--quiet"]) == 1
     said = capsys.readouterr().out
-    assert "draw 2 fails damping (least damping 0.004476" in said and "failing/draw-2.toml" in said
+    row = list(csv.DictReader((out / "draws.csv").read_text().splitlines()))[2]
+    assert row["met_damping"] == "0" and float(row["min_damping_ratio"]) < 0.005
+    assert f"draw 2 fails damping (least damping {float(row['min_damping_ratio']):.4g}" in said
+    assert "failing/draw-2.toml" in said
     assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()) == [
         "draws.csv", "failing/draw-2.toml", "report.json", "robust.png", "uncertainty.toml"]
     assert Path(out / "uncertainty.toml").read_bytes() == read_input_file(UNCERTAINTY)

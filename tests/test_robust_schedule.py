@@ -8,6 +8,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from recorded_box import check_worst_plants
 
 import shfes_opt.workflows.robust_schedule as rs
 from shfes_opt.inputs.data import DATA
@@ -75,14 +76,13 @@ ROBUST = DATA / "results" / "schedule-2500-5000-robust"
 def test_the_committed_robust_schedule_claims_its_box_and_worst_plants_and_starts_from_the_chain():
     """results/schedule-2500-5000-robust: its claims name the spec's uncertainty file and box scale and exactly
     the worst plants in its folder, each holding the base model's values at the point robust.json reports (inside
-    the scaled box); its design speeds are those of the chain schedule it was warm-started from, whose file
-    hash it records; its spec is today's tuning/schedule-robust.toml; the last round found no violating plant."""
+    the scaled box its folder's copy of the uncertainty file records); its design speeds are those of the chain
+    schedule it was warm-started from, whose file hash it records; its spec is today's tuning/schedule-robust.toml;
+    the last round found no violating plant."""
     import hashlib
     import json
 
     from shfes_opt.inputs.data import record_name
-    from shfes_opt.inputs.model import load_model
-    from shfes_opt.inputs.uncertainty import load_uncertainty
     from shfes_opt.tuning.schedule import load_schedule
     from shfes_opt.tuning.spec import load_spec
     spec = load_spec(SPEC)
@@ -102,17 +102,8 @@ def test_the_committed_robust_schedule_claims_its_box_and_worst_plants_and_start
     assert rep["robust_as_far_as_searched"] and rep["box_scale"] == 0.1
     last = rep["rounds"][-1]
     assert last["schedule_passed"] and last["violations"] == []
-    unc = load_uncertainty(DATA / "tuning" / "uncertainty.toml").scaled(spec.box_scale)
-    base = load_model(unc.model_path())
-    points = {row["file"]: row["x"] for row in last["search"] if row["file"]}
-    assert sorted(points) == files
-    for f, xd in points.items():
-        x = np.array([xd[k] for k in unc.keys])
-        assert np.all(x >= unc.lo - 1e-12) and np.all(x <= unc.hi + 1e-12), f
-        want = unc.values(base, x)
-        got = unc.values(load_model(ROBUST / f), unc.nominal())
-        for k in unc.keys:
-            assert got[k] == pytest.approx(want[k], rel=1e-12), (f, k)
+    # the box it was designed over: the copy in its folder (tuning/uncertainty.toml has changed since)
+    assert check_worst_plants(ROBUST, spec.box_scale) == files
 
 
 def test_shfes_schedule_robust_that_runs_out_says_so_and_writes_nothing(monkeypatch, tmp_path, capsys):

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from recorded_box import check_worst_plants
 
 from shfes_opt.analysis.worstcase import RowWorst
 from shfes_opt.cli.tune import main as tune_main
@@ -121,7 +122,8 @@ ROBUST = DATA / "results" / "tune-5000-robust"
 def test_the_committed_robust_result_claims_the_box_its_spec_names_and_its_worst_plants():
     """results/tune-5000-robust: its claims name the uncertainty file and box scale of its spec's [robust] table
     and exactly the worst plants in its folder; each worst plant's model file holds, for every varied key, the
-    base model's value at the point robust.json reports for it, a point inside the scaled box; and the last
+    base model's value at the point robust.json reports for it, a point inside the scaled box its folder's copy of
+    the uncertainty file records; and the last
     round found no violating plant."""
     import json
 
@@ -137,15 +139,6 @@ def test_the_committed_robust_result_claims_the_box_its_spec_names_and_its_worst
     assert rep["robust_as_far_as_searched"] and rep["box_scale"] == spec.box_scale
     last = rep["rounds"][-1]
     assert last["tune_passed"] and last["violations"] == [] and last["reverification_shortfalls"] == []
-    unc = load_uncertainty(UNC).scaled(spec.box_scale)
-    base = load_model(unc.model_path())
-    points = {row["file"]: row["x"] for row in last["search"] if row["file"]}
-    assert sorted(points) == files
     assert json.loads((ROBUST / "report.json").read_text())["spec_sha256"] == spec.sha256
-    for f, xd in points.items():
-        x = np.array([xd[k] for k in unc.keys])
-        assert np.all(x >= unc.lo - 1e-12) and np.all(x <= unc.hi + 1e-12), f
-        want = unc.values(base, x)
-        got = unc.values(load_model(ROBUST / f), unc.nominal())       # the file's own values of those keys
-        for k in unc.keys:
-            assert got[k] == pytest.approx(want[k], rel=1e-12), (f, k)
+    # the box it was designed over: the copy in its folder (tuning/uncertainty.toml has changed since)
+    assert check_worst_plants(ROBUST, spec.box_scale) == files

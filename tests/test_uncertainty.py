@@ -13,6 +13,7 @@ import re
 import numpy as np
 import pytest
 
+from shfes_opt.components.sensor import OPTIONAL_KEYS
 from shfes_opt.inputs.data import DATA, DEFAULT_MODEL
 from shfes_opt.inputs.model import load_model
 from shfes_opt.inputs.params import InputError, read_toml
@@ -36,10 +37,18 @@ def box() -> Uncertainty:
 
 
 def _file_value(key: str) -> float:
+    """The model file's value of ``key`` (an optional key it leaves out: the value its absence means)."""
     node = MODEL_DATA
     for part in key.split("."):
+        if part not in node:
+            return OPTIONAL_KEYS[key][0]
         node = node[part]
     return node["value"]
+
+
+#: The optional keys the box varies and the model file leaves out: a draw writes them as new lines.
+def _inserted(box) -> list[str]:
+    return [k for k in box.keys if k in OPTIONAL_KEYS and k.split(".")[-1] not in MODEL_TEXT]
 
 
 def _values(model) -> dict:
@@ -49,7 +58,7 @@ def _values(model) -> dict:
 def test_committed_file_loads_and_names_keys_of_its_model(box):
     assert box.model == "models/shfes-100kwh.toml" and box.model_path().resolve() == DEFAULT_MODEL.resolve()
     model = load_model(DEFAULT_MODEL)
-    numbers = {p.key for p in model.provenance if isinstance(p.value, float)}
+    numbers = {p.key for p in model.provenance if isinstance(p.value, float)} | set(OPTIONAL_KEYS)
     assert set(box.keys) <= numbers and len(box.keys) == len(set(box.keys)) == 26
     groups = ("tilt", "radial", "axial")
     expected = {*(f"bearing.kp_{g}_" for g in groups), *(f"bearing.ki_{g}_" for g in groups),
@@ -57,7 +66,7 @@ def test_committed_file_loads_and_names_keys_of_its_model(box):
                 *(f"bearing.eddy.{g}.datum_magnitude" for g in groups),
                 *(f"amplifier.{g}.inductance_h" for g in groups), *(f"amplifier.{g}.resistance_ohm" for g in groups),
                 "housing.i_beam_stiffness_factor", "housing.solid_stiffness_factor", "housing.added_mass_kg",
-                "housing.damping_floor_zeta", "sensor.sensitivity_v_per_m", "rotor.transverse_inertia_kg_m2"}
+                "housing.damping_floor_zeta", "sensor.sensitivity_factor", "rotor.transverse_inertia_kg_m2"}
     assert all(any(k.startswith(e) for k in box.keys) for e in expected)
     for q in box.parameters:
         assert q.lo <= q.nominal <= q.hi and q.lo < q.hi
@@ -71,7 +80,7 @@ def test_nominal_point_reproduces_the_model(box):
     model = load_model(DEFAULT_MODEL)
     nominal = box.apply(DEFAULT_MODEL, box.nominal(), "nominal")
     assert dataclasses.replace(nominal, path=model.path, sha256=model.sha256, provenance=model.provenance) == model
-    assert _values(nominal) == _values(model)
+    assert _values(nominal) == {**_values(model), **{k: OPTIONAL_KEYS[k][0] for k in _inserted(box)}}
     drawn = {p.key: p.source for p in nominal.provenance if p.source.startswith("assumed: drawn from ")}
     assert set(drawn) == set(box.keys)
     assert nominal.path.endswith("#nominal") and nominal.sha256 != model.sha256
@@ -92,9 +101,13 @@ def test_a_corner_model_holds_exactly_the_corner_values(box, tmp_path, which):
     applied = box.apply(DEFAULT_MODEL, x, f"corner {which}")
     assert applied.sha256 == load_model(path).sha256
     assert applied.bearing.kp_tilt_n_m_per_rad == _file_value("bearing.kp_tilt_n_m_per_rad") * float(x[0])
-    # every line of the model text but the varied keys' is kept byte for byte
-    changed = [a for a, b in zip(MODEL_TEXT.splitlines(True), text.splitlines(True)) if a != b]
-    assert len(text.splitlines()) == len(MODEL_TEXT.splitlines()) and len(changed) == len(box.keys)
+    # every line of the model text but the varied keys' is kept byte for byte (an optional key it left out is a
+    # line of its own, at the head of its table)
+    new = [k.split(".")[-1] + " = " for k in _inserted(box)]
+    kept = [b for b in text.splitlines(True) if not b.startswith(tuple(new))]
+    changed = [a for a, b in zip(MODEL_TEXT.splitlines(True), kept) if a != b]
+    assert len(kept) == len(MODEL_TEXT.splitlines()) and len(changed) == len(box.keys) - len(new)
+    assert len(new) == 1 and len(text.splitlines()) == len(kept) + 1
     line = next(b for b in text.splitlines() if b.startswith("kp_tilt_n_m_per_rad"))
     assert (f'factor {float(x[0])!r} of the file\'s -2737000.0 (paper: Table 2 (negative: destabilising' in line
             and "drawn from tuning/uncertainty.toml (corner " in line)

@@ -65,6 +65,15 @@ OPTIONAL_KEYS = {
                               "computation delay"),
     "sensor.speed_estimate_factor": (1.0, "default: absent from the model file, the tracking notches at the "
                                           "true spin speed"),
+    "sensor.sensitivity_factor": (1.0, "default: absent from the model file, the probes read at the calibrated "
+                                       "sensitivity the controller's T_u2v divides by"),
+}
+#: Model keys an uncertainty file may not vary, and why: the controller is calibrated to them, so a drawn value
+#: moves the plant and the controller alike and changes no loop (a certificate over it would claim a spread that
+#: no draw had).
+CALIBRATED_KEYS = {
+    "sensor.sensitivity_v_per_m": "the controller's T_u2v (Eq. 21) is calibrated to it, so a drawn value varies "
+                                  "nothing; vary sensor.sensitivity_factor (the probe's true sensitivity over it)",
 }
 
 
@@ -90,6 +99,11 @@ class SensorParams:
     speed_estimate_factor
         The spin speed the controller's tracking notches are placed at, as a factor of the true speed [-] (the
         speed measurement's error). Optional: absent, 1 (the notches sit on the harmonics).
+    sensitivity_factor
+        The probes' true sensitivity as a factor of ``sensitivity_v_per_m`` [-], the calibrated value the
+        controller's T_u2v (Eq. 21) divides by (a calibration's error, its drift with gap, temperature and target
+        material): the plant reads with :meth:`gains`, the controller scales by :meth:`calibrated_gains`.
+        Optional: absent, 1 (the probes read as calibrated).
     """
 
     sensitivity_v_per_m: float
@@ -98,6 +112,7 @@ class SensorParams:
     runout: RunoutParams
     latency_s: float = 0.0
     speed_estimate_factor: float = 1.0
+    sensitivity_factor: float = 1.0
 
     def __post_init__(self) -> None:
         require("SensorParams", self, ("sensitivity_v_per_m", "bandwidth_hz", "probe_radius_m"))
@@ -108,7 +123,13 @@ class SensorParams:
         return 1.0 / (2.0 * np.pi * self.bandwidth_hz)
 
     def gains(self) -> np.ndarray:
-        """G_sn per axis [V/rad, V/rad, V/m, V/m, V/m]."""
+        """G_sn per axis, the probes' true gains [V/rad, V/rad, V/m, V/m, V/m] (the calibrated ones times
+        ``sensitivity_factor``)."""
+        return self.sensitivity_factor * self.calibrated_gains()
+
+    def calibrated_gains(self) -> np.ndarray:
+        """The gains the controller's T_u2v (Eq. 21) divides by: ``sensitivity_v_per_m`` per axis [V/rad, V/rad,
+        V/m, V/m, V/m]."""
         g = self.sensitivity_v_per_m
         return np.array([g * self.probe_radius_m, g * self.probe_radius_m, g, g, g])
 

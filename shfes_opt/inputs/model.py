@@ -298,7 +298,7 @@ def _read_sensor(top: Section) -> SensorParams:
     # optional keys (an absent one is its default: OPTIONAL_KEYS says why)
     optional = {name: (s.number(name, nonnegative=True) if name == "latency_s" else s.number(name, positive=True))
                 if s.has(name) else OPTIONAL_KEYS[f"sensor.{name}"][0]
-                for name in ("latency_s", "speed_estimate_factor")}
+                for name in ("latency_s", "speed_estimate_factor", "sensitivity_factor")}
     sensor = SensorParams(sensitivity_v_per_m=s.number("sensitivity_v_per_m", positive=True),
                           bandwidth_hz=s.number("bandwidth_hz", positive=True),
                           probe_radius_m=s.number("probe_radius_m", positive=True), runout=runout, **optional)

@@ -153,6 +153,8 @@ MODEL_RANGES = RangeTable("model", {
                                     "loop"),
     "sensor.speed_estimate_factor": (0.9, 1.1, "a speed measurement within 10 % (an encoder or a once-per-rev "
                                                "pulse is far better)"),
+    "sensor.sensitivity_factor": (0.8, 1.25, "a probe's true sensitivity over its calibration: a few % for a "
+                                             "calibrated eddy-current probe, 20 % a gross mis-calibration"),
     "sensor.runout.harmonics": (1, 20, "spin harmonics a runout can be given for (notches track up to 20x)"),
     "sensor.runout.radial_m": (0.0, 1e-3, "electrical and mechanical runout below an air gap (0.2-3 mm)"),
     "sensor.runout.axial_m": (0.0, 1e-3, "face runout below an axial air gap (0.2-3 mm)"),

@@ -45,7 +45,7 @@ import numpy as np
 from numpy.random import PCG64, Generator
 from scipy.special import ndtr, ndtri
 
-from shfes_opt.components.sensor import OPTIONAL_KEYS
+from shfes_opt.components.sensor import CALIBRATED_KEYS, OPTIONAL_KEYS
 from shfes_opt.inputs.data import named_file, record_name
 from shfes_opt.inputs.model import ModelParams, load_model
 from shfes_opt.inputs.params import (
@@ -393,6 +393,8 @@ def _read_parameter(params: Section, key: str, base: dict[str, float], model_nam
         raise params.error(key, key, f"is not a numeric key of {model_name} (the dotted key of a "
                                      "{ value, source } entry with a non-integer value, quoted: "
                                      '[parameters."bearing.kp_tilt_n_m_per_rad"])')
+    if key in CALIBRATED_KEYS:
+        raise params.error(key, key, CALIBRATED_KEYS[key])
     sec = params.section(key)
     kind = sec.string("kind", KINDS)
     lo = sec.number("lo")
@@ -436,7 +438,8 @@ def load_uncertainty(path: str | Path, _depth: int = 0) -> Uncertainty:
     InputError
         One line naming the file, the key and the value: unknown or missing keys, NaN, lo >= hi, a factor range
         without 1 or an offset range without 0, an end that puts the key outside its model range, a key that is
-        not a numeric key of the named model file (or a model file that does not load).
+        not a numeric key of the named model file (or a model file that does not load), a key the controller is
+        calibrated to (:data:`~shfes_opt.components.sensor.CALIBRATED_KEYS`: varying it varies nothing).
 
     ``[base] extends = "other.toml"`` (relative to this file, the same model) takes that file's parameters first
     and adds this file's; the ``sha256`` is then of both files' hashes.

@@ -170,7 +170,7 @@ class SampledLoop:
         self.out = plant_outputs(plant)
         self.n_plant = plant.layout.n
         self.n = self.n_plant + self.n_exo
-        self.scale = sensor_scaling(plant.model.sensor.gains())
+        self.scale = sensor_scaling(plant.model.sensor.calibrated_gains())
         self.channels = plant.model.amplifier.channels()
         self._segments: dict[float, Segment] = {}
         self._functions: dict[tuple, ca.Function] = {}

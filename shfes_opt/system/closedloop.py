@@ -147,13 +147,15 @@ def build_closed_loop(plant: Plant, controller: Controller) -> ClosedLoop:
     """Close the loop of ``plant`` with the structure of ``controller`` (its tuning vector symbolic).
 
     A parametric plant (:mod:`shfes_opt.system.parametric`), whose function takes its own parameters as an input
-    ``p`` and gives its sensor gains as an output ``sensor_gain``, has them appended to the loop's tuning vector,
-    ``theta = [controller.pack(); p]``, and the controller's T_u2v (Eq. 21) follows those gains (and its sensor
-    latency and speed estimate, outputs ``sensor_latency`` and ``speed_estimate``, the controller's extra dead time
-    and notch speed).
+    ``p`` and gives the sensor gains the controller is calibrated to as an output ``sensor_calibration``, has them
+    appended to the loop's tuning vector, ``theta = [controller.pack(); p]``, and the controller's T_u2v (Eq. 21)
+    follows those gains (and its sensor latency and speed estimate, outputs ``sensor_latency`` and
+    ``speed_estimate``, the controller's extra dead time and notch speed).
 
-    The plant's sensor chain: the controller's dead time is its own plus ``sensor.latency_s``, and its tracking
-    notches see the speed ``sensor.speed_estimate_factor`` x omega (the plant itself turns at omega).
+    The plant's sensor chain: the controller's T_u2v divides by the calibrated gains (``sensor.sensitivity_v_per_m``)
+    while the probes read with the true ones (times ``sensor.sensitivity_factor``); its dead time is its own plus
+    ``sensor.latency_s``, and its tracking notches see the speed ``sensor.speed_estimate_factor`` x omega (the plant
+    itself turns at omega).
     """
     n_p, n_c = plant.layout.n, controller.n_states
     n_ctrl = len(controller.parameter_names())
@@ -172,7 +174,7 @@ def build_closed_loop(plant: Plant, controller: Controller) -> ClosedLoop:
     sensed = plant.function(x=xp, v_cmd=ca.SX.zeros(5), runout=runout, f_imbalance=f_imb, omega=omega, **extra)
     u = sensed["u_sensor"]
     e = u + d_in - u_target
-    scale = 1.0 / sensed["sensor_gain"] if n_extra else sensor_scaling(plant.model.sensor.gains())
+    scale = 1.0 / sensed["sensor_calibration"] if n_extra else sensor_scaling(plant.model.sensor.calibrated_gains())
     sn = plant.model.sensor
     latency, estimate = ((sensed["sensor_latency"], sensed["speed_estimate"]) if n_extra
                          else (sn.latency_s, sn.speed_estimate_factor))

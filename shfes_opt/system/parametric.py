@@ -94,7 +94,7 @@ COIL_KEYS = tuple(f"amplifier.{g}.{q}" for g in GROUPS for q in ("inductance_h",
 HOUSING_STIFFNESS_KEYS = ("housing.i_beam_stiffness_factor", "housing.solid_stiffness_factor")
 HOUSING_KEYS = HOUSING_STIFFNESS_KEYS + ("housing.added_mass_kg", "housing.damping_zeta_1",
                                          "housing.damping_zeta_2", "housing.damping_floor_zeta")
-OTHER_KEYS = ("sensor.sensitivity_v_per_m", "rotor.transverse_inertia_kg_m2", "sensor.latency_s",
+OTHER_KEYS = ("sensor.sensitivity_factor", "rotor.transverse_inertia_kg_m2", "sensor.latency_s",
               "sensor.speed_estimate_factor")
 #: The model options a parametric plant is built for.
 OPTIONS = {"housing": "flexible", "eddy": "fitted", "amplifier": "coil", "sensor": "filtered"}
@@ -569,10 +569,8 @@ def build_parametric_loop(model: ModelParams, uncertainty: Uncertainty, controll
     a_f = minv * (f_em + f_imb - omega * ca.mtimes(rotor.gyroscopic_unit(), v_f))
     a_h = -ca.mtimes(cc, v_h) - ca.mtimes(kk, q_h) - ca.mtimes(ff, f_em)                # Eq. (7)
 
-    g_sn = vals("sensor.sensitivity_v_per_m")
-    r_p = model.sensor.probe_radius_m
-    gains = ca.vertcat(g_sn * r_p, g_sn * r_p, g_sn, g_sn, g_sn)
-    measured = gains * (ca.mtimes(s_map, q_h) - q_f + runout)
+    calibrated = ca.DM(model.sensor.calibrated_gains())                 # what the controller's T_u2v divides by
+    measured = vals("sensor.sensitivity_factor") * calibrated * (ca.mtimes(s_map, q_h) - q_f + runout)
     u_dot = (measured - u_s) / model.sensor.time_constant_s
 
     xdot = ca.vertcat(v_f, a_f, v_h, a_h, x_eddy_dot, di_dt, u_dot)
@@ -580,8 +578,8 @@ def build_parametric_loop(model: ModelParams, uncertainty: Uncertainty, controll
     # the sensor chain's latency and speed estimate reach the controller (build_closed_loop) as outputs
     latency, estimate = ca.SX(vals("sensor.latency_s")), ca.SX(vals("sensor.speed_estimate_factor"))
     raw_function = ca.Function("parametric_plant_raw", [x, v_cmd, runout, f_imb, omega, d_eddy, p_raw],
-                               [xdot, u_s, v_amp, i_coil, q_f, q_bearing, f_em, gains, latency, estimate],
-                               [*INPUT_NAMES, "p"], [*OUTPUT_NAMES, "sensor_gain", "sensor_latency",
+                               [xdot, u_s, v_amp, i_coil, q_f, q_bearing, f_em, calibrated, latency, estimate],
+                               [*INPUT_NAMES, "p"], [*OUTPUT_NAMES, "sensor_calibration", "sensor_latency",
                                                      "speed_estimate"])
     signals = ca.vertcat(x, v_cmd, runout, f_imb, d_eddy)
     jac = lambda out, wrt: ca.substitute(ca.jacobian(out, wrt), signals, ca.DM.zeros(signals.numel()))
