@@ -274,6 +274,41 @@ class DerivativeFilter(_Stage):
 
 
 @dataclass(frozen=True)
+class CrossPath:
+    """The tilt cross terms' own path (issue 18): each tilt axis's scaled signal ``T_u2v (u - u^T)`` through
+    these stages (in order) and this derivative filter, into the cross terms P_c and D_c of Eqs. (22)-(23).
+
+    Without it (the paper's Eq. 21) the cross terms act on the direct path's output: its stages (leads, notches)
+    and its derivative filter, whose cut-off is set for the direct damping (1.5 kHz), so a cross damping keeps
+    acting far above the nutation it is meant for. With it, the cross path has a cut-off (and stages) of its own
+    and the direct PD law has no cross terms. Tuning variables: the filter's cut-off and every stage field.
+
+    Parameters
+    ----------
+    derivative
+        The cross path's derivative filter tau_c s / (s + tau_c) (D_c is the low-frequency cross damping).
+    stages
+        The cross path's stages (:class:`Lead`, :class:`Lag`, :class:`Notch`, :class:`Lowpass`), applied before
+        both the P_c and the D_c term.
+    """
+
+    derivative: DerivativeFilter
+    stages: tuple = ()
+
+    @property
+    def n_states(self) -> int:
+        return sum(st.n_states for st in self.stages) + self.derivative.n_states
+
+    def transfer(self, s: np.ndarray, omega: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """The responses from a tilt axis's signal to what P_c and D_c multiply, at complex frequencies ``s``
+        [rad/s]: ``(G, G tau_c s/(s + tau_c))`` with G the product of the stages."""
+        g = np.ones_like(np.asarray(s, complex))
+        for st in self.stages:
+            g = g * st.transfer(s, omega)
+        return g, g * self.derivative.transfer(s, omega)
+
+
+@dataclass(frozen=True)
 class Digital:
     """Digital implementation: sampling with a zero-order hold, computation delay, DAC range.
 

@@ -21,6 +21,7 @@ import numpy as np
 from shfes_opt.components.bearing import AXIS_GROUPS, GROUPS
 from shfes_opt.control.blocks import (
     CrossGains,
+    CrossPath,
     DerivativeFilter,
     Digital,
     Lag,
@@ -53,6 +54,8 @@ class Controller:
     sha256: str = ""
     provenance: tuple[Provenance, ...] = ()
     claims: dict = dataclasses.field(default_factory=dict)
+    #: The cross terms' own path (``[cross]``, issue 18); None: they act on the direct path's output (Eq. 21).
+    cross_path: CrossPath | None = None
 
     # ---- parameter vector -------------------------------------------------------------------------------
     def parameter_names(self) -> list[str]:
@@ -66,6 +69,12 @@ class Controller:
                 kind = type(st).__name__.lower()
                 names += [f"{g}.stage{k}.{kind}.{f.name}" for f in dataclasses.fields(st)
                           if f.name not in STRUCTURAL_FIELDS]
+        if self.cross_path is not None:
+            names.append("cross.derivative.cutoff_hz")
+            for k, st in enumerate(self.cross_path.stages):
+                kind = type(st).__name__.lower()
+                names += [f"cross.stage{k}.{kind}.{f.name}" for f in dataclasses.fields(st)
+                          if f.name not in STRUCTURAL_FIELDS]
         return names
 
     def _values(self) -> list[Any]:
@@ -75,6 +84,10 @@ class Controller:
         vals += [self.cross.p, self.cross.d, self.derivative.cutoff_hz]
         for g in GROUPS:
             for st in self.stages[g]:
+                vals += [getattr(st, f.name) for f in dataclasses.fields(st) if f.name not in STRUCTURAL_FIELDS]
+        if self.cross_path is not None:
+            vals.append(self.cross_path.derivative.cutoff_hz)
+            for st in self.cross_path.stages:
                 vals += [getattr(st, f.name) for f in dataclasses.fields(st) if f.name not in STRUCTURAL_FIELDS]
         return vals
 
@@ -89,19 +102,23 @@ class Controller:
         gains = {g: PDGains(p=take(), d=take()) for g in GROUPS}
         cross = CrossGains(p=take(), d=take())
         derivative = DerivativeFilter(cutoff_hz=take())
-        stages = {}
-        for g in GROUPS:
-            new = []
-            for st in self.stages[g]:
-                kw = {f.name: (getattr(st, f.name) if f.name in STRUCTURAL_FIELDS else take())
-                      for f in dataclasses.fields(st)}
-                new.append(type(st)(**kw))
-            stages[g] = tuple(new)
-        return dataclasses.replace(self, gains=gains, cross=cross, derivative=derivative, stages=stages)
+        def refill(sts: tuple) -> tuple:
+            return tuple(type(st)(**{f.name: (getattr(st, f.name) if f.name in STRUCTURAL_FIELDS else take())
+                                    for f in dataclasses.fields(st)}) for st in sts)
+        stages = {g: refill(self.stages[g]) for g in GROUPS}
+        cross_path = None
+        if self.cross_path is not None:
+            cross_path = CrossPath(DerivativeFilter(cutoff_hz=take()), refill(self.cross_path.stages))
+        return dataclasses.replace(self, gains=gains, cross=cross, derivative=derivative, stages=stages,
+                                   cross_path=cross_path)
 
     # ---- dynamics ---------------------------------------------------------------------------------------
     def channel_states(self, group: str) -> int:
-        return sum(st.n_states for st in self.stages[group]) + self.derivative.n_states + self.digital.n_states
+        """States of one axis of ``group``: its stages, its derivative filter, the tilt axes' cross path (when
+        the file gives one), its dead time."""
+        own = self.cross_path.n_states if (self.cross_path is not None and group == "tilt") else 0
+        return (sum(st.n_states for st in self.stages[group]) + self.derivative.n_states + own
+                + self.digital.n_states)
 
     @property
     def n_states(self) -> int:
@@ -113,7 +130,8 @@ class Controller:
         Parameters
         ----------
         xc
-            Controller states (``n_states``), per axis: stage states in order, derivative filter, dead time.
+            Controller states (``n_states``), per axis: stage states in order, derivative filter, the cross
+            path's stages and derivative filter (tilt axes, with a ``cross_path``), dead time.
         e
             Controller input T_u2v (u - u^T) per axis [rad, m].
         omega
@@ -125,23 +143,41 @@ class Controller:
         -------
         (xc', v) with v the five output voltages [V].
         """
-        axis_dx, filtered, deriv, dead_start, k = [], [], [], [], 0
-        for axis, g in enumerate(AXIS_GROUPS):
-            sig, dxs = e[axis], []
-            for st in self.stages[g]:
+        axis_dx, filtered, deriv, c_filtered, c_deriv, dead_start, k = [], [], [], [], [], [], 0
+
+        def chain(stages: tuple, derivative: DerivativeFilter, sig: Any, dxs: list) -> tuple[Any, Any]:
+            nonlocal k
+            for st in stages:
                 d, sig = st.ode(xc[k:k + st.n_states] if st.n_states > 1 else xc[k], sig, omega)
                 dxs.append(d)
                 k += st.n_states
-            d, dsig = self.derivative.ode(xc[k], sig, omega)
+            d, dsig = derivative.ode(xc[k], sig, omega)
             dxs.append(d)
-            k += self.derivative.n_states
+            k += derivative.n_states
+            return sig, dsig
+
+        own = self.cross_path
+        for axis, g in enumerate(AXIS_GROUPS):
+            dxs: list = []
+            sig, dsig = chain(self.stages[g], self.derivative, e[axis], dxs)
+            csig, cdsig = (chain(own.stages, own.derivative, e[axis], dxs) if own is not None and g == "tilt"
+                           else (0.0, 0.0))
             axis_dx.append(dxs)
             filtered.append(sig)
             deriv.append(dsig)
+            c_filtered.append(csig)
+            c_deriv.append(cdsig)
             dead_start.append(k)
             k += self.digital.n_states
-        p, dmat = pd_matrices(self.gains["tilt"], self.gains["radial"], self.gains["axial"], self.cross)
-        v_pre = ca.mtimes(ca.SX(p), ca.vertcat(*filtered)) + ca.mtimes(ca.SX(dmat), ca.vertcat(*deriv))
+        if own is None:
+            p, dmat = pd_matrices(self.gains["tilt"], self.gains["radial"], self.gains["axial"], self.cross)
+            v_pre = ca.mtimes(ca.SX(p), ca.vertcat(*filtered)) + ca.mtimes(ca.SX(dmat), ca.vertcat(*deriv))
+        else:                      # the direct law without cross terms, and the cross terms on their own path
+            p, dmat = pd_matrices(self.gains["tilt"], self.gains["radial"], self.gains["axial"], CrossGains(0.0, 0.0))
+            zero = PDGains(0.0, 0.0)
+            pc, dc = pd_matrices(zero, zero, zero, self.cross)
+            v_pre = (ca.mtimes(ca.SX(p), ca.vertcat(*filtered)) + ca.mtimes(ca.SX(dmat), ca.vertcat(*deriv))
+                     + ca.mtimes(ca.SX(pc), ca.vertcat(*c_filtered)) + ca.mtimes(ca.SX(dc), ca.vertcat(*c_deriv)))
         dx_all, out = [], []
         for axis in range(5):
             j = dead_start[axis]
@@ -168,17 +204,24 @@ class Controller:
                       entry(f"gains.{g}.d", self.gains[g].d, "tuned: shfes-opt")]
         lines += ["", "[gains.cross]", entry("gains.cross.p", self.cross.p, "tuned: shfes-opt"),
                   entry("gains.cross.d", self.cross.d, "tuned: shfes-opt")]
-        for g in GROUPS:
-            for k, st in enumerate(self.stages[g]):
-                lines += ["", f"[[stages.{g}]]", f'type = "{type(st).__name__.lower()}"']
+        def stage_lines(label: str, sts: tuple) -> list[str]:
+            out = []
+            for k, st in enumerate(sts):
+                out += ["", f"[[{label}]]", f'type = "{type(st).__name__.lower()}"']
                 for f in dataclasses.fields(st):
-                    key = f"stages.{g}[{k}].{f.name}"
+                    key = f"{label}[{k}].{f.name}"
                     if f.name in STRUCTURAL_FIELDS:
-                        lines.append(f"{f.name} = {getattr(st, f.name)}")
+                        out.append(f"{f.name} = {getattr(st, f.name)}")
                     elif f.name == "depth" and key not in src and float(st.depth) == 1.0:
                         continue       # a full notch, written as the file it came from (no depth key)
                     else:
-                        lines.append(entry(key, getattr(st, f.name), "tuned: shfes-opt"))
+                        out.append(entry(key, getattr(st, f.name), "tuned: shfes-opt"))
+            return out
+        for g in GROUPS:
+            lines += stage_lines(f"stages.{g}", self.stages[g])
+        if self.cross_path is not None:
+            lines += ["", "[cross]", entry("cross.cutoff_hz", self.cross_path.derivative.cutoff_hz, "tuned: shfes-opt")]
+            lines += stage_lines("cross.stages", self.cross_path.stages)
         return "\n".join(lines) + "\n"
 
 
@@ -220,38 +263,48 @@ def load_controller(path: str | Path) -> Controller:
     if top.has("stages"):
         st_sec = top.section("stages")
         for g in GROUPS:
-            if not st_sec.has(g):
-                continue
-            raw = st_sec.raw(g)
-            if not isinstance(raw, list):
-                raise st_sec.error(g, raw, "expected an array of tables [[stages.GROUP]]")
-            items = []
-            for k, item in enumerate(raw):
-                s = st_sec.item(item, f"stages.{g}[{k}]")
-                kind = s.string("type", tuple(STAGE_TYPES))
-                cls = STAGE_TYPES[kind]
-                kw: dict[str, Any] = {}
-                for f in dataclasses.fields(cls):
-                    if f.name == "harmonic":
-                        h = item.get("harmonic", 0)
-                        if s.has("harmonic"):
-                            s.raw("harmonic")
-                        if isinstance(h, bool) or not isinstance(h, int) or h < 0 or h > 20:
-                            raise s.error("harmonic", h, "must be a whole number 0..20 (0: fixed notch)")
-                        kw["harmonic"] = h
-                    elif f.name == "depth" and not s.has("depth"):
-                        kw["depth"] = 1.0      # the paper's full notch (Eq. 25)
-                    else:
-                        kw[f.name] = s.number(f.name)        # its range: shfes_opt.inputs.ranges
-                s.done()
-                items.append(cls(**kw))
-            stages[g] = tuple(items)
+            if st_sec.has(g):
+                stages[g] = _read_stages(st_sec, g, f"stages.{g}")
         st_sec.done()
+    cross_path = None
+    if top.has("cross"):
+        cs = top.section("cross")
+        cross_path = CrossPath(DerivativeFilter(cutoff_hz=cs.number("cutoff_hz", positive=True)),
+                               _read_stages(cs, "stages", "cross.stages") if cs.has("stages") else ())
+        cs.done()
     top.done()
-    _cross_checks(top, digital, derivative, gains, stages)
+    _cross_checks(top, digital, derivative, gains, stages, cross_path)
     return Controller(name=name, description=description, gains=gains, cross=cross, derivative=derivative,
                       stages=stages, digital=digital, path=str(path), sha256=digest, provenance=tuple(record),
-                      claims=claims)
+                      claims=claims, cross_path=cross_path)
+
+
+def _read_stages(sec: Section, key: str, label: str) -> tuple:
+    """An array of stage tables ``[[label]]`` (the key ``key`` of ``sec``), in file order."""
+    raw = sec.raw(key)
+    if not isinstance(raw, list):
+        raise sec.error(key, raw, f"expected an array of tables [[{label}]]")
+    items = []
+    for k, item in enumerate(raw):
+        s = sec.item(item, f"{label}[{k}]")
+        kind = s.string("type", tuple(STAGE_TYPES))
+        cls = STAGE_TYPES[kind]
+        kw: dict[str, Any] = {}
+        for f in dataclasses.fields(cls):
+            if f.name == "harmonic":
+                h = item.get("harmonic", 0)
+                if s.has("harmonic"):
+                    s.raw("harmonic")
+                if isinstance(h, bool) or not isinstance(h, int) or h < 0 or h > 20:
+                    raise s.error("harmonic", h, "must be a whole number 0..20 (0: fixed notch)")
+                kw["harmonic"] = h
+            elif f.name == "depth" and not s.has("depth"):
+                kw["depth"] = 1.0      # the paper's full notch (Eq. 25)
+            else:
+                kw[f.name] = s.number(f.name)        # its range: shfes_opt.inputs.ranges
+        s.done()
+        items.append(cls(**kw))
+    return tuple(items)
 
 
 #: Lowest corner P / (2 pi D) of a PD law [Hz]: a derivative time constant D/P above 16 s is no bearing law
@@ -262,19 +315,24 @@ _FREQUENCY_FIELDS = ("center_hz", "zero_hz", "pole_hz", "frequency_hz")
 
 
 def _cross_checks(top: Section, digital: Digital, derivative: DerivativeFilter,
-                  gains: dict[str, PDGains], stages: dict[str, tuple]) -> None:
+                  gains: dict[str, PDGains], stages: dict[str, tuple], cross_path: CrossPath | None = None) -> None:
     """Relations that physics demands between a controller's fields (one-line InputError each)."""
     nyquist = digital.sample_rate_hz / 2.0
-    if derivative.cutoff_hz >= nyquist:
-        raise top.error("derivative.cutoff_hz", derivative.cutoff_hz,
-                        f"must be below the Nyquist rate sample_rate_hz/2 = {nyquist:g} Hz")
-    for g in GROUPS:
-        for k, st in enumerate(stages[g]):
+    cutoffs = [("derivative.cutoff_hz", derivative)] + ([("cross.cutoff_hz", cross_path.derivative)]
+                                                        if cross_path is not None else [])
+    for key, der in cutoffs:
+        if der.cutoff_hz >= nyquist:
+            raise top.error(key, der.cutoff_hz, f"must be below the Nyquist rate sample_rate_hz/2 = {nyquist:g} Hz")
+    lists = [(f"stages.{g}", stages[g]) for g in GROUPS]
+    lists += [("cross.stages", cross_path.stages)] if cross_path is not None else []
+    for label, sts in lists:
+        for k, st in enumerate(sts):
             for f in _FREQUENCY_FIELDS:
                 v = getattr(st, f, None)
                 if v is not None and v >= nyquist:
-                    raise top.error(f"stages.{g}[{k}].{f}", v, f"must be below the Nyquist rate sample_rate_hz/2 "
-                                                               f"= {nyquist:g} Hz")
+                    raise top.error(f"{label}[{k}].{f}", v, f"must be below the Nyquist rate sample_rate_hz/2 "
+                                                            f"= {nyquist:g} Hz")
+    for g in GROUPS:
         gp = gains[g]
         if gp.d > 0 and gp.p / (2 * np.pi * gp.d) < MIN_PD_CORNER_HZ:
             raise top.error(f"gains.{g}.d", gp.d, f"the PD corner p/(2 pi d) = {gp.p / (2 * np.pi * gp.d):.3g} Hz "

@@ -172,17 +172,9 @@ MODEL_RANGES = RangeTable("model", {
 
 
 # ---- controller files (tuning/*.toml, results/*/controller.toml; shfes_opt.control.controller) -----------------
-CONTROLLER_RANGES = RangeTable("controller", {   # first match wins: gains.cross before gains.*
-    "digital.sample_rate_hz": (100.0, 1e6, "digital AMB controllers sample at 1-100 kHz (FPGAs to 1 MHz); cross-checked to be at "
-                                           "least twice every filter frequency"),
-    "digital.computation_delay_s": (0.0, 0.01, "at most 10 ms from sampling to output (a 100 Hz loop)"),
-    "digital.dac_limit_v": (0.1, 100.0, "DAC and command ranges of +-0.1 V to +-100 V"),
-    "derivative.cutoff_hz": (0.1, 1e6, "roll-off of the derivative term, below the Nyquist rate (cross-checked)"),
-    "gains.cross.p": (-5e6, 5e6, "tilt cross stiffness: at most the range of a direct gain, either sign"),
-    "gains.cross.d": (-1e5, 1e5, "tilt cross damping: at most the range of a direct gain, either sign"),
-    "gains.*.p": (10.0, 5e6, "V/m or V/rad: times Ki and the command gain (1e2-1e4 N/V for AMBs of this "
-                             "class) a stiffness of 1e3-5e10 N/m"),
-    "gains.*.d": (0.0, 1e5, "V s/m or V s/rad: derivative gain; its corner P/(2 pi D) is cross-checked"),
+#: The stage fields, of a group's stages (``stages.tilt[0].zero_hz``) and of the cross path's
+#: (``cross.stages[0].zero_hz``).
+_STAGE_RANGES = {
     "stages.*[*].max_phase_deg": (0.01, 80.0, "phase of a lead stage; near 90 deg its gain ratio explodes"),
     "stages.*[*].center_hz": (0.01, 1e6, "centre of a lead stage, below the Nyquist rate (cross-checked)"),
     "stages.*[*].zero_hz": (1e-3, 1e6, "corner of a lag stage, below the Nyquist rate (cross-checked)"),
@@ -194,6 +186,23 @@ CONTROLLER_RANGES = RangeTable("controller", {   # first match wins: gains.cross
                                             "(cross-checked)"),
     "stages.*[*].harmonic": (0, 20, "0 for a fixed notch, else the runout harmonic it tracks"),
     "stages.*[*].depth": (0.0, 1.0, "a notch's blend with the identity: 0 no notch, 1 the full notch of Eq. (25)"),
+}
+
+CONTROLLER_RANGES = RangeTable("controller", {   # first match wins: gains.cross before gains.*
+    "digital.sample_rate_hz": (100.0, 1e6, "digital AMB controllers sample at 1-100 kHz (FPGAs to 1 MHz); cross-checked to be at "
+                                           "least twice every filter frequency"),
+    "digital.computation_delay_s": (0.0, 0.01, "at most 10 ms from sampling to output (a 100 Hz loop)"),
+    "digital.dac_limit_v": (0.1, 100.0, "DAC and command ranges of +-0.1 V to +-100 V"),
+    "derivative.cutoff_hz": (0.1, 1e6, "roll-off of the derivative term, below the Nyquist rate (cross-checked)"),
+    "cross.cutoff_hz": (0.1, 1e6, "roll-off of the cross path's derivative term, below the Nyquist rate "
+                                  "(cross-checked)"),
+    "gains.cross.p": (-5e6, 5e6, "tilt cross stiffness: at most the range of a direct gain, either sign"),
+    "gains.cross.d": (-1e5, 1e5, "tilt cross damping: at most the range of a direct gain, either sign"),
+    "gains.*.p": (10.0, 5e6, "V/m or V/rad: times Ki and the command gain (1e2-1e4 N/V for AMBs of this "
+                             "class) a stiffness of 1e3-5e10 N/m"),
+    "gains.*.d": (0.0, 1e5, "V s/m or V s/rad: derivative gain; its corner P/(2 pi D) is cross-checked"),
+    **_STAGE_RANGES,
+    **{"cross." + k.replace("stages.*[*]", "stages[*]", 1): v for k, v in _STAGE_RANGES.items()},
     "claims.from_rpm": (0.0, 1e5, "a speed range of a flywheel (rated speeds up to 1e5 rpm)"),
     "claims.to_rpm": (0.0, 1e5, "a speed range of a flywheel, as from_rpm"),
     "claims.min_damping": (0.0, 1.0, "a damping ratio floor"),

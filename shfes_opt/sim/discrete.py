@@ -6,6 +6,9 @@ layout of its own (:class:`DiscreteLayout`): no Pade dead time. Per sample ``k``
     e_k -> stages (Tustin) -> PD with cross terms (derivative filter, Tustin) -> clip to the DAC range
         -> computation delay (``d`` samples, a shift register) -> held by the DAC over [t_k, t_k+1)
 
+(with a controller's own cross path, ``[cross]``, the tilt axes' e_k also run its stages and derivative filter,
+discretised alike, and the cross terms act on those)
+
 Discretisation (bilinear, ``s = c (1 - z^-1)/(1 + z^-1)``: each block's own ``discrete``,
 :mod:`shfes_opt.control.blocks`):
 
@@ -26,7 +29,7 @@ import casadi as ca
 import numpy as np
 
 from shfes_opt.components.bearing import AXIS_GROUPS, AXIS_NAMES
-from shfes_opt.control.blocks import pd_matrices
+from shfes_opt.control.blocks import CrossGains, PDGains, pd_matrices
 from shfes_opt.control.controller import Controller
 from shfes_opt.system.plant import StateLayout
 
@@ -61,6 +64,10 @@ def discrete_layout(ctrl: Controller) -> DiscreteLayout:
         for k, st in enumerate(ctrl.stages[g]):
             blocks.append((f"{axis}.stage{k}.{type(st).__name__.lower()}", st.n_states))
         blocks.append((f"{axis}.derivative", 1))
+        if ctrl.cross_path is not None and g == "tilt":
+            for k, st in enumerate(ctrl.cross_path.stages):
+                blocks.append((f"{axis}.cross.stage{k}.{type(st).__name__.lower()}", st.n_states))
+            blocks.append((f"{axis}.cross.derivative", 1))
         if d:
             blocks.append((f"{axis}.delay", d))
     return DiscreteLayout(tuple(blocks))
@@ -116,23 +123,39 @@ def build_discrete(ctrl: Controller) -> DiscreteController:
     sym = ctrl.unpack(theta)
     xc, e, omega = ca.SX.sym("xc", layout.n), ca.SX.sym("e", 5), ca.SX.sym("omega")
     nxt = [None] * layout.n
-    filtered, deriv = [], []
-    for axis, (name, g) in enumerate(zip(AXIS_NAMES, AXIS_GROUPS)):
-        sig = e[axis]
-        for k, st in enumerate(sym.stages[g]):
-            sl = layout[f"{name}.stage{k}.{type(st).__name__.lower()}"]
+
+    def chain(prefix: str, stages: tuple, derivative, sig):
+        for k, st in enumerate(stages):
+            sl = layout[f"{prefix}.stage{k}.{type(st).__name__.lower()}"]
             b, a = st.discrete(fs, omega)
             sig, new = _section(b, a, [xc[i] for i in range(sl.start, sl.stop)], sig)
             for i, v in zip(range(sl.start, sl.stop), new):
                 nxt[i] = v
-        sl = layout[f"{name}.derivative"]
-        b, a = sym.derivative.discrete(fs, omega)
+        sl = layout[f"{prefix}.derivative"]
+        b, a = derivative.discrete(fs, omega)
         dsig, new = _section(b, a, [xc[sl.start]], sig)
         nxt[sl.start] = new[0]
+        return sig, dsig
+
+    own = sym.cross_path
+    filtered, deriv, c_filtered, c_deriv = [], [], [], []
+    for axis, (name, g) in enumerate(zip(AXIS_NAMES, AXIS_GROUPS)):
+        sig, dsig = chain(name, sym.stages[g], sym.derivative, e[axis])
+        csig, cdsig = (chain(f"{name}.cross", own.stages, own.derivative, e[axis]) if own is not None and g == "tilt"
+                       else (0.0, 0.0))
         filtered.append(sig)
         deriv.append(dsig)
-    p, dm = pd_matrices(sym.gains["tilt"], sym.gains["radial"], sym.gains["axial"], sym.cross)
-    v_new = ca.mtimes(ca.SX(p), ca.vertcat(*filtered)) + ca.mtimes(ca.SX(dm), ca.vertcat(*deriv))
+        c_filtered.append(csig)
+        c_deriv.append(cdsig)
+    if own is None:
+        p, dm = pd_matrices(sym.gains["tilt"], sym.gains["radial"], sym.gains["axial"], sym.cross)
+        v_new = ca.mtimes(ca.SX(p), ca.vertcat(*filtered)) + ca.mtimes(ca.SX(dm), ca.vertcat(*deriv))
+    else:
+        p, dm = pd_matrices(sym.gains["tilt"], sym.gains["radial"], sym.gains["axial"], CrossGains(0.0, 0.0))
+        zero = PDGains(0.0, 0.0)
+        pc, dc = pd_matrices(zero, zero, zero, sym.cross)
+        v_new = (ca.mtimes(ca.SX(p), ca.vertcat(*filtered)) + ca.mtimes(ca.SX(dm), ca.vertcat(*deriv))
+                 + ca.mtimes(ca.SX(pc), ca.vertcat(*c_filtered)) + ca.mtimes(ca.SX(dc), ca.vertcat(*c_deriv)))
     lim = ctrl.digital.dac_limit_v
     v_new = ca.fmin(ca.fmax(v_new, -lim), lim)
     out = []

@@ -167,12 +167,17 @@ class TuningSpec:
 
 def provenance_key(name: str) -> str:
     """The controller file's key of a tuning variable, e.g. ``tilt.stage0.lead.center_hz`` ->
-    ``stages.tilt[0].center_hz``, ``tilt.p`` -> ``gains.tilt.p``."""
+    ``stages.tilt[0].center_hz``, ``tilt.p`` -> ``gains.tilt.p``; the cross path's ``cross.stage0.lag.zero_hz``
+    -> ``cross.stages[0].zero_hz`` and ``cross.derivative.cutoff_hz`` -> ``cross.cutoff_hz``."""
     parts = name.split(".")
     if len(parts) == 4 and parts[1].startswith("stage"):
+        if parts[0] == "cross":
+            return f"cross.stages[{int(parts[1][5:])}].{parts[3]}"
         return f"stages.{parts[0]}[{int(parts[1][5:])}].{parts[3]}"
     if parts[0] == "derivative":
         return name
+    if parts[:2] == ["cross", "derivative"]:
+        return f"cross.{parts[2]}"
     return f"gains.{name}"
 
 
