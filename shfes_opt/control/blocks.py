@@ -375,6 +375,23 @@ class CrossGains:
     d: Any
 
 
+def pd_law(gains: dict, cross: CrossGains, filtered: list, deriv: list, cross_filtered: list | None = None,
+           cross_deriv: list | None = None) -> Any:
+    """The PD law's five outputs (CasADi) from each axis's filtered signal and its derivative filter's output:
+    ``P filtered + D deriv`` with the cross terms of Eqs. (22)-(23) on those (the paper's Eq. 21), or, given the
+    cross path's signals (``cross_filtered``, ``cross_deriv``: a controller's own ``[cross]`` path), the direct
+    law without cross terms plus the cross terms on the cross path's signals. ``gains`` maps each group to its
+    :class:`PDGains`."""
+    direct = cross if cross_filtered is None else CrossGains(0.0, 0.0)
+    p, d = pd_matrices(gains["tilt"], gains["radial"], gains["axial"], direct)
+    v = ca.mtimes(ca.SX(p), ca.vertcat(*filtered)) + ca.mtimes(ca.SX(d), ca.vertcat(*deriv))
+    if cross_filtered is not None:
+        zero = PDGains(0.0, 0.0)
+        pc, dc = pd_matrices(zero, zero, zero, cross)
+        v = v + ca.mtimes(ca.SX(pc), ca.vertcat(*cross_filtered)) + ca.mtimes(ca.SX(dc), ca.vertcat(*cross_deriv))
+    return v
+
+
 def pd_matrices(tilt: PDGains, radial: PDGains, axial: PDGains, cross: CrossGains) -> tuple[Any, Any]:
     """P and D of Eqs. (22)-(23) over [theta_x, theta_y, x, y, z]:
 

@@ -29,7 +29,7 @@ from shfes_opt.control.blocks import (
     Lowpass,
     Notch,
     PDGains,
-    pd_matrices,
+    pd_law,
 )
 from shfes_opt.inputs.params import InputError, Provenance, Section, open_parameter_file
 from shfes_opt.inputs.ranges import CONTROLLER_RANGES
@@ -169,15 +169,7 @@ class Controller:
             c_deriv.append(cdsig)
             dead_start.append(k)
             k += self.digital.n_states
-        if own is None:
-            p, dmat = pd_matrices(self.gains["tilt"], self.gains["radial"], self.gains["axial"], self.cross)
-            v_pre = ca.mtimes(ca.SX(p), ca.vertcat(*filtered)) + ca.mtimes(ca.SX(dmat), ca.vertcat(*deriv))
-        else:                      # the direct law without cross terms, and the cross terms on their own path
-            p, dmat = pd_matrices(self.gains["tilt"], self.gains["radial"], self.gains["axial"], CrossGains(0.0, 0.0))
-            zero = PDGains(0.0, 0.0)
-            pc, dc = pd_matrices(zero, zero, zero, self.cross)
-            v_pre = (ca.mtimes(ca.SX(p), ca.vertcat(*filtered)) + ca.mtimes(ca.SX(dmat), ca.vertcat(*deriv))
-                     + ca.mtimes(ca.SX(pc), ca.vertcat(*c_filtered)) + ca.mtimes(ca.SX(dc), ca.vertcat(*c_deriv)))
+        v_pre = pd_law(self.gains, self.cross, filtered, deriv, *((c_filtered, c_deriv) if own is not None else ()))
         dx_all, out = [], []
         for axis in range(5):
             j = dead_start[axis]

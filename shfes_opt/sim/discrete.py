@@ -29,7 +29,7 @@ import casadi as ca
 import numpy as np
 
 from shfes_opt.components.bearing import AXIS_GROUPS, AXIS_NAMES
-from shfes_opt.control.blocks import CrossGains, PDGains, pd_matrices
+from shfes_opt.control.blocks import pd_law
 from shfes_opt.control.controller import Controller
 from shfes_opt.system.plant import StateLayout
 
@@ -147,15 +147,7 @@ def build_discrete(ctrl: Controller) -> DiscreteController:
         deriv.append(dsig)
         c_filtered.append(csig)
         c_deriv.append(cdsig)
-    if own is None:
-        p, dm = pd_matrices(sym.gains["tilt"], sym.gains["radial"], sym.gains["axial"], sym.cross)
-        v_new = ca.mtimes(ca.SX(p), ca.vertcat(*filtered)) + ca.mtimes(ca.SX(dm), ca.vertcat(*deriv))
-    else:
-        p, dm = pd_matrices(sym.gains["tilt"], sym.gains["radial"], sym.gains["axial"], CrossGains(0.0, 0.0))
-        zero = PDGains(0.0, 0.0)
-        pc, dc = pd_matrices(zero, zero, zero, sym.cross)
-        v_new = (ca.mtimes(ca.SX(p), ca.vertcat(*filtered)) + ca.mtimes(ca.SX(dm), ca.vertcat(*deriv))
-                 + ca.mtimes(ca.SX(pc), ca.vertcat(*c_filtered)) + ca.mtimes(ca.SX(dc), ca.vertcat(*c_deriv)))
+    v_new = pd_law(sym.gains, sym.cross, filtered, deriv, *((c_filtered, c_deriv) if own is not None else ()))
     lim = ctrl.digital.dac_limit_v
     v_new = ca.fmin(ca.fmax(v_new, -lim), lim)
     out = []
