@@ -46,6 +46,17 @@ pole_hz = { value = 5.0, source = "assumed: test" }
 '''
 
 
+def _study():
+    """examples/cross_feedback_study.py as a module."""
+    import importlib.util
+    from pathlib import Path
+    path = Path(__file__).resolve().parent.parent / "examples" / "cross_feedback_study.py"
+    spec = importlib.util.spec_from_file_location("cross_feedback_study", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def _with_cross(tmp_path, text=CROSS, name="cross.toml"):
     path = tmp_path / name
     path.write_text(named_file(TUNED).read_text() + text)
@@ -183,16 +194,15 @@ def test_the_loop_derivatives_in_the_paths_variables_equal_central_differences(t
 def test_gyroscopic_cancellation_in_the_ideal_case(model):
     """Rigid housing, ideal amplifiers and sensors, no eddy lag, an ideal PD law v = (P + D s) T_u2v u over the
     plant's own linearisation: the cross damping D_c = Ip omega / (Ki k_a) with P_c = 0 (pd_matrices' sign
-    convention) makes the tilt poles at 5000 rpm equal those at standstill, to 1e-8; the other sign doubles the
-    gyroscopic coupling instead."""
+    convention; the value examples/cross_feedback_study.py takes its fractions of) makes the tilt poles at
+    5000 rpm equal those at standstill, to 1e-8; the other sign doubles the gyroscopic coupling instead."""
     ideal = model.with_options(housing="rigid", eddy="none", amplifier="ideal", sensor="ideal")
     plant = build_plant(ideal)
     tilt = PDGains(p=30000.0, d=60.0)
     other = PDGains(p=1e5, d=200.0)
-    ki = ideal.bearing.ki_tilt_n_m_per_a
-    k_a = ideal.amplifier.channels()[0].command_gain_a_per_v
     w = 5000 * RPM
-    d_cancel = ideal.rotor.polar_inertia_kg_m2 * w / (ki * k_a)
+    d_cancel = _study().cancelling_cross_damping(ideal, 5000.0)      # the value the study's fractions are of
+    assert d_cancel == pytest.approx(3087.0 * w / (546.0 * 1.5), rel=1e-3)   # Ip w / (Ki k_a), the issue's 1974
     scale = np.diag(sensor_scaling(ideal.sensor.calibrated_gains()))
 
     def tilt_poles(omega, d_c):
