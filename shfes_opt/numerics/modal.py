@@ -55,6 +55,17 @@ class PeakResult:
     f_peak_hz: float
 
 
+def resolvent(s: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    """``1 / (s_i - lam_m)`` as a ``(len(s), len(lam))`` array: the modal sums' kernel, formed in place in one
+    array (``1.0 / (s[:, None] - lam)`` makes two, and a fresh array of this size costs more than the arithmetic:
+    2.2x as long, ``benchmarks/bench_check.py``)."""
+    r = np.subtract.outer(np.asarray(s, complex), np.asarray(lam, complex))
+    return np.reciprocal(r, out=r)
+
+
+#: A mode whose diagonal term is at most this fraction of its channel's scale everywhere on the imaginary axis is
+#: left out of :meth:`ModalTransfer.diagonal` (rounding level: 286 such modes move a channel by 3e-12 of it).
+DIAGONAL_DROP = 1e-14
 #: Relative tolerance of the commutation ``S A = A S`` that admits a symmetry.
 SYMMETRY_RTOL = 1e-9
 
@@ -202,8 +213,8 @@ class ModalForm:
         """The modal data of ``C (sI - A)^-1 B + D``."""
         cm, bm = [], []
         for blk in self.blocks:
-            cu = np.asarray((blk.U.T @ c.T).T)                   # C U
-            ub = np.asarray(blk.U.conj().T @ b)                  # U^H B
+            cu = c @ blk.Ud                                      # C U
+            ub = blk.Ud.conj().T @ b                             # U^H B
             cm.append(cu @ blk.V)
             bm.append(blk.Vinv @ ub)
         d = np.zeros((c.shape[0], b.shape[1])) if d is None else np.asarray(d)
@@ -250,7 +261,7 @@ class ModalTransfer:
         """Contribution of block ``k`` alone (not its conjugate), shape ``(len(s), p, q)``."""
         s = np.atleast_1d(np.asarray(s, complex))
         blk = self.form.blocks[k]
-        r = 1.0 / (s[:, None] - blk.lam[None, :])                   # (ns, m)
+        r = resolvent(s, blk.lam)                                    # (ns, m)
         return np.einsum("pm,sm,mq->spq", self.cm[k], r, self.bm[k], optimize=True)
 
     def __call__(self, s: np.ndarray) -> np.ndarray:
@@ -263,15 +274,37 @@ class ModalTransfer:
                 g = g + self.block(k, s.conj()).conj()
         return g
 
+    @cached_property
+    def _diagonal_terms(self) -> list[tuple[np.ndarray, np.ndarray, bool]]:
+        """Per block, the poles and diagonal residues ``(lam, res (m, p), paired)`` of the modes the diagonal on
+        the imaginary axis can see: a mode whose term ``r_ik / (jw - lam_i)`` is at most ``DIAGONAL_DROP`` of its
+        channel's scale at every ``w`` (``|r_ik| / |Re lam_i|``, its largest value on the axis, against the
+        largest such value or ``|D_kk|``) on every channel is left out, changing no channel by more than
+        ``m DIAGONAL_DROP`` of its scale (no mode of the ``mu = -1`` block reaches the sensitivity's diagonal)."""
+        res = [self.cm[k].T * self.bm[k] for k in range(len(self.form.blocks))]
+        size = []                                  # |r_ik| / |Re lam_i|: 0 for a zero residue, inf on the axis
+        for r, blk in zip(res, self.form.blocks):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                size.append(np.where(r == 0, 0.0, np.abs(r) / np.abs(blk.lam.real)[:, None]))
+        scale = np.abs(np.diag(self.d)).astype(float)
+        for z in size:
+            finite = np.where(np.isfinite(z), z, 0.0)
+            scale = np.maximum(scale, finite.max(axis=0, initial=0.0))
+        return [(blk.lam[keep], r[keep], blk.paired)
+                for r, z, blk in zip(res, size, self.form.blocks)
+                for keep in [np.any(z > DIAGONAL_DROP * scale[None, :], axis=1)]]
+
     def diagonal(self, s: np.ndarray) -> np.ndarray:
-        """Diagonal of ``G(s)`` (square systems), shape ``(len(s), p)``: cheaper than the whole matrix."""
+        """Diagonal of ``G(s)`` (square systems) at points ``s`` on the imaginary axis, shape ``(len(s), p)``:
+        cheaper than the whole matrix (the modes it cannot see, :attr:`_diagonal_terms`, left out)."""
         s = np.atleast_1d(np.asarray(s, complex))
         out = np.broadcast_to(np.diag(self.d), (s.size, self.d.shape[0])).astype(complex)
-        for k, blk in enumerate(self.form.blocks):
-            res = self.cm[k].T * self.bm[k]                          # (m, p): residue of mode i on channel p
-            out = out + (1.0 / (s[:, None] - blk.lam[None, :])) @ res
-            if blk.paired:
-                out = out + ((1.0 / (s.conj()[:, None] - blk.lam[None, :])) @ res).conj()
+        for lam, res, paired in self._diagonal_terms:
+            if not lam.size:
+                continue
+            out = out + resolvent(s, lam) @ res
+            if paired:
+                out = out + (resolvent(s.conj(), lam) @ res).conj()
         return out
 
     def check(self, s: np.ndarray) -> float:

@@ -39,7 +39,7 @@ import numpy as np
 
 from shfes_opt.components.bearing import AXIS_GROUPS, GROUPS
 from shfes_opt.components.eddy import EddyFit, model_response
-from shfes_opt.numerics.modal import ModalForm, ModalTransfer
+from shfes_opt.numerics.modal import ModalForm, ModalTransfer, resolvent
 from shfes_opt.numerics.poles import oscillatory, sorted_poles
 from shfes_opt.system.closedloop import LinearClosedLoop
 
@@ -133,6 +133,7 @@ class _Block:
         if 0 < r < 5 and np.abs(probe[:, None] * e - e @ (e.conj().T @ (probe[:, None] * e))).max() > 1e-9:
             e, r = np.eye(5, dtype=complex), 5                               # not invariant: the full 5 x 5
         self._e, self._x, self._y = e, e.conj().T @ self.cm, self.bm @ e
+        self._ee = (e.conj()[:, :, None] * e[:, None, :]).reshape(5, -1)    # E^H diag(.) E as one product
         # H(s) = sum_m x_m y_m^T / (s - lambda_m): one matrix product with the residues x_m y_m^T as rows
         # (m, r*r), and the full 5 x 5 residues (m, 25) for the roots' refinement
         self._xy = _residues(self._x, self._y)
@@ -142,14 +143,14 @@ class _Block:
         """det(I - dF(s) H_b(s)) at complex points ``s``."""
         s = np.atleast_1d(s)
         r = self._e.shape[1]
-        h = ((1.0 / (s[:, None] - self.lam[None, :])) @ self._xy).reshape(s.size, r, r)
-        dfe = np.einsum("pi,sp,pj->sij", self._e.conj(), self.delta_f(s), self._e)
-        return np.linalg.det(np.eye(self._e.shape[1])[None] - dfe @ h)
+        h = (resolvent(s, self.lam) @ self._xy).reshape(s.size, r, r)
+        dfe = (self.delta_f(s) @ self._ee).reshape(s.size, r, r)
+        return _det(np.eye(r)[None] - dfe @ h)
 
     def _residual(self, s: np.ndarray, idx: np.ndarray) -> np.ndarray:
         """s - lambda_i - b_i^T (I - dF H'_i)^-1 dF c_i for the roots ``idx`` at their points ``s``."""
         with np.errstate(divide="ignore", invalid="ignore"):
-            r = 1.0 / (s[:, None] - self.lam[None, :])
+            r = resolvent(s, self.lam)
         r[np.arange(idx.size), idx] = 0.0                        # H'_i: H without root i's own term
         h = (r @ self._cb).reshape(s.size, 5, 5)
         df = self.delta_f(s)
@@ -158,22 +159,54 @@ class _Block:
         return s - self.lam[idx] - np.einsum("kp,kp->k", self.bm[idx, :], y)
 
     def refine(self, idx: np.ndarray) -> np.ndarray:
-        """Exact roots near the fitted roots ``idx`` by Newton's method, all at once (NaN where it fails)."""
+        """Exact roots near the fitted roots ``idx``, all at once (NaN where it fails to converge).
+
+        Chord iterations: Newton's steps with the derivative of the residual taken once, at the fitted root (by
+        central differences), and taken again for the roots whose step did not shrink at least tenfold. The
+        residual's derivative is ``1 - d/ds (eddy term)``, within a few per cent of 1 over a root's whole move,
+        so a chord step gains two or more digits: a step costs one residual, against three for Newton's.
+        """
         s = self.lam[idx].astype(complex)
         scale = np.maximum(np.abs(s), 1.0)
         todo = np.ones(idx.size, bool)
+        dr = np.ones(idx.size, complex)
+        stale = np.ones(idx.size, bool)                     # the roots whose derivative is (re)taken this step
+        last = np.full(idx.size, np.inf)
         for _ in range(NEWTON_MAX_IT):
             if not todo.any():
                 break
-            k, sk, hk = idx[todo], s[todo], 1e-7 * scale[todo]
-            r = self._residual(sk, k)
-            dr = (self._residual(sk + hk, k) - self._residual(sk - hk, k)) / (2 * hk)
-            step = r / dr
+            k, sk = idx[todo], s[todo]
+            fresh = stale[todo]
+            if fresh.any():
+                hk = 1e-7 * scale[todo][fresh]
+                kf, sf = k[fresh], sk[fresh]
+                both = self._residual(np.concatenate([sf + hk, sf - hk]), np.concatenate([kf, kf]))
+                d = dr[todo]
+                d[fresh] = (both[:kf.size] - both[kf.size:]) / (2 * hk)
+                dr[todo] = d
+            step = self._residual(sk, k) / dr[todo]
             s[todo] = sk - step
-            done = np.abs(step) < NEWTON_TOL * scale[todo]
-            todo[np.flatnonzero(todo)[done]] = False
+            size = np.abs(step)
+            done = size < NEWTON_TOL * scale[todo]
+            slow = ~done & (size > 0.1 * last[todo])
+            last[todo] = size
+            where = np.flatnonzero(todo)
+            stale[:] = False
+            stale[where[slow]] = True
+            todo[where[done]] = False
         s[todo | ~np.isfinite(s)] = np.nan
         return s
+
+
+def _det(m: np.ndarray) -> np.ndarray:
+    """Determinants of a stack of square matrices ``(n, r, r)``: in closed form for r <= 2 (the symmetry blocks'
+    channels: a batched LU costs 30x as much there)."""
+    r = m.shape[-1]
+    if r == 1:
+        return m[:, 0, 0]
+    if r == 2:
+        return m[:, 0, 0] * m[:, 1, 1] - m[:, 0, 1] * m[:, 1, 0]
+    return np.linalg.det(m)
 
 
 def _residues(x: np.ndarray, y: np.ndarray) -> np.ndarray:
