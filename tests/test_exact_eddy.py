@@ -143,3 +143,72 @@ def test_verdicts_survive_the_full_housing(model, plant, siso, mimo):
         a = speed_metrics(build_closed_loop(full, ctrl), rpm, exact=True, steady=False).exact
         b = speed_metrics(build_closed_loop(plant, ctrl), rpm, exact=True, steady=False).exact
         assert a.unstable_count == b.unstable_count and abs(a.max_real_part - b.max_real_part) < 1e-4
+
+
+def _blocks(cl, rpm, theta=None):
+    """The eddy channel's symmetry blocks of a closed loop at ``rpm``, with ``w_max`` as the verdict takes it."""
+    from shfes_opt.system.exact_eddy import _Block
+
+    lin = cl.linearize(rpm * RPM, theta)
+    form = modal_form_of(cl, lin)
+    tr = form.transfer(lin.C["i_coil"], lin.B[:, lin.input_slice("d_eddy")])
+    df = EddyDifference(cl.plant.eddy_fits)
+    w_max = 1e3 * float(np.abs(form.poles()).max())
+    return [(_Block(tr, k, df), blk.paired) for k, blk in enumerate(form.blocks)], df, w_max
+
+
+@pytest.mark.parametrize("order", [3, 10])
+def test_eddy_difference_bound_holds_between_samples(model, order):
+    """EddyDifference.bound against |dF(jw)| sampled densely inside each interval (finite ones and both tails),
+    for the default fit and a coarse order-3 one (a larger dF): never exceeded, and finite everywhere (the
+    certificate's use of it is tested below)."""
+    fits = {g: fit_eddy(dataclasses.replace(model.bearing.eddy(g), fit_order=order))
+            for g in ("tilt", "radial", "axial")}
+    df = EddyDifference(fits)
+    edges = np.geomspace(1e-3, 1e8, 121)
+    a, b = np.r_[0.0, edges[:-1], 1e8], np.r_[1e-3, edges[1:], np.inf]
+    ub = df.bound(a, b)
+    for i in range(a.size):
+        hi = b[i] if np.isfinite(b[i]) else 1e12
+        w = np.r_[np.linspace(a[i], hi, 400), np.geomspace(max(a[i], 1e-9), hi, 400)]
+        got = np.abs(df(1j * w)).max()
+        assert got <= ub[i], (a[i], b[i], got, ub[i])
+    assert np.isfinite(ub).all()
+
+
+def test_small_gain_proves_the_robust_schedule_count_and_agrees_with_the_winding(plant):
+    """The committed robust schedule at 2500, 3750 and 5000 rpm: every visible block's bound of ||dF H|| proven
+    below 1, the sampled ||dF(jw) H(jw)|| below it, and the winding that the proof replaces zero."""
+    from shfes_opt.system.exact_eddy import _winding, small_gain
+    from shfes_opt.workflows.common import as_schedule
+
+    sched = as_schedule("results/schedule-2500-5000-robust/schedule.json")
+    cl = build_closed_loop(plant, sched.structure)
+    for rpm in (2500.0, 3750.0, 5000.0):
+        blocks, df, w_max = _blocks(cl, rpm, sched.theta(rpm))
+        for blk, paired in blocks:
+            if not (blk.weight > 0).any():
+                continue
+            bound = small_gain(blk, w_max, symmetric=not paired)
+            assert bound < 1.0
+            w = np.geomspace(1e-2, 1e6, 3000)
+            w = np.r_[-w[::-1], w] if paired else w
+            h = (1.0 / (1j * w[:, None] - blk.lam[None, :])) @ blk._xy
+            r = blk._e.shape[1]
+            m = (df(1j * w) @ blk._ee).reshape(-1, r, r) @ h.reshape(-1, r, r)
+            assert np.linalg.norm(m, 2, axis=(1, 2)).max() < bound
+            assert abs(_winding(blk, w_max, symmetric=not paired)) < 1e-9
+
+
+def test_small_gain_fails_where_the_fit_changes_the_count(plants_by_order, siso):
+    """The order-6 artefact (fitted unstable, exact stable: chi winds twice) cannot be proven by the bound, which
+    would prove the winding zero; the verdict then comes from the sampled winding (the count above)."""
+    from shfes_opt.system.exact_eddy import _winding, small_gain
+
+    cl = build_closed_loop(plants_by_order[6], _strip_notches(siso))
+    blocks, _, w_max = _blocks(cl, 5000.0)
+    turns = {paired: _winding(blk, w_max, symmetric=not paired) for blk, paired in blocks if (blk.weight > 0).any()}
+    assert any(abs(t) > 0.5 for t in turns.values())
+    for blk, paired in blocks:
+        if (blk.weight > 0).any() and abs(turns[paired]) > 0.5:
+            assert small_gain(blk, w_max, symmetric=not paired) >= 1.0

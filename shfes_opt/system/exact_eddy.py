@@ -18,6 +18,15 @@ a count that needs no root to be found, and no open-loop poles on the imaginary 
 enter it: the reference is the fitted closed loop, whose poles are known. The rotation symmetry splits chi
 into one factor per symmetry block (axial, lateral forward/backward), each counted on its own.
 
+The winding is first sought as a proof that it is zero (:func:`small_gain`): where ``||dF(jw) H(jw)|| < 1`` at
+every ``w``, ``det(I - t dF H)`` is nonzero on the whole axis for every ``t`` in [0, 1], so chi winds as the
+identity does: not at all, and the exact count is the fitted one. The bound is proven on intervals of the axis,
+not sampled: the distances from the loop's poles to an interval bound ``||H||`` there, and the fit's residues
+and the fractional model's closed-form derivative bound ``|dF|`` (:meth:`EddyDifference.bound`). The committed
+loops' bound is 0.5-0.9 (their ``||dF H||`` itself is about 0.003). Where the bound does not fall below 1 (a
+fit that changes the count cannot pass it, nor can a slab model, which it does not cover), chi is sampled
+along the axis and its phase followed until every step is below :data:`MAX_PHASE_STEP` (:func:`_winding`).
+
 Then every fitted root below a frequency bound is refined by Newton's method on the exact characteristic
 equation. Near a simple fitted root lambda with residue c b^T of H (matrix determinant lemma),
 
@@ -47,6 +56,9 @@ from shfes_opt.system.closedloop import LinearClosedLoop
 MAX_PHASE_STEP = 0.5
 NEWTON_TOL = 1e-11
 NEWTON_MAX_IT = 15
+#: :func:`small_gain`'s log-spaced intervals over ``[w_lo, w_max]`` and its rounds of splitting those that fail.
+SMALL_GAIN_INTERVALS = 400
+SMALL_GAIN_ROUNDS = 6
 
 
 class EddyDifference:
@@ -67,6 +79,51 @@ class EddyDifference:
     @property
     def trivial(self) -> bool:
         return all(kind == "none" for kind, *_ in self._data)
+
+    @property
+    def boundable(self) -> bool:
+        """Whether :meth:`bound` applies: every group's exact model fractional (with alpha <= 1) or none."""
+        return all(kind == "none" or (kind == "fractional" and 0 < par["alpha"] <= 1)
+                   for kind, par, *_ in self._data)
+
+    def bound(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Upper bounds of ``max_axes |dF(jw)|`` over each interval ``0 <= a <= w <= b <= inf`` [rad/s].
+
+        Per group, with ``F = 1/(1 + u)``, ``u = (s/w_c)^alpha``, ``x = |u| = (w/w_c)^alpha`` on the axis, where
+        ``|1 + u|^2 = 1 + x^2 + 2 x cos(alpha pi/2) >= max(1, x)^2`` (alpha <= 1), and the fit
+        ``F_fit = d + sum_p r_p / (s - p)``, ``dist_p`` the least distance from ``p`` to the interval (on the
+        imaginary axis):
+
+        * a finite interval: ``|dF(jm)| + (b - a)/2 (sup |F'| + sup |F_fit'|)``, ``m`` its midpoint, with
+          ``|F'(jw)| = alpha x / (w |1 + u|^2) <= alpha min(x, 1/x) / w`` and ``|F_fit'| <= sum |r_p| / dist_p^2``;
+        * from 0 (both responses have unit DC gain): ``|F - 1| <= min(x, 1)`` plus ``|F_fit(jw) - F_fit(0)| <=
+          b sum |r_p| / dist_p^2``;
+        * to infinity: ``|F| <= 1 / max(1, x)`` plus ``|F_fit| <= |d| + sum |r_p| / dist_p``.
+        """
+        a, b = np.asarray(a, float), np.asarray(b, float)
+        low, high = a <= 0, ~np.isfinite(b)
+        mid = np.where(low | high, 1.0, 0.5 * (a + b))
+        out = np.zeros(a.size)
+        for kind, par, lam, res, d in self._data:
+            dist = np.hypot(lam.real[None, :], np.maximum.reduce([np.zeros((a.size, lam.size)),
+                                                                  a[:, None] - lam.imag[None, :],
+                                                                  lam.imag[None, :] - b[:, None]]))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                slope_fit = (np.abs(res)[None, :] / dist**2).sum(axis=1)
+                size_fit = np.abs(d) + (np.abs(res)[None, :] / dist).sum(axis=1)
+            if kind == "fractional":
+                wc, alpha = 2 * np.pi * par["fc_hz"], par["alpha"]
+                xa, xb = (a / wc) ** alpha, np.where(high, np.inf, b / wc) ** alpha
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    slope = alpha * np.minimum(xb, 1.0 / xa) / a
+                f_low, f_high = np.minimum(xb, 1.0), 1.0 / np.maximum(1.0, xa)
+            else:                                                   # none: F = 1
+                slope, f_low, f_high = np.zeros(a.size), np.zeros(a.size), np.ones(a.size)
+            at_mid = np.abs(model_response(kind, par, 1j * mid) - ((res / (1j * mid[:, None] - lam)).sum(axis=1) + d))
+            g = np.where(low, f_low + np.where(high, np.inf, b) * slope_fit,
+                         np.where(high, f_high + size_fit, at_mid + 0.5 * (b - a) * (slope + slope_fit)))
+            out = np.maximum(out, np.where(np.isnan(g), np.inf, g))
+        return out
 
     def __call__(self, s: np.ndarray) -> np.ndarray:
         """dF at complex points ``s``, shape ``(len(s), 5)``."""
@@ -214,6 +271,50 @@ def _residues(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return (x.T[:, :, None] * y[:, None, :]).reshape(x.shape[1], -1)
 
 
+def small_gain(block: _Block, w_max: float, symmetric: bool, intervals: int = SMALL_GAIN_INTERVALS,
+               rounds: int = SMALL_GAIN_ROUNDS) -> float:
+    """The largest bound of ``||dF(jw) H_b(jw)||`` over the imaginary axis (``w >= 0`` for a real block, both
+    signs for the paired one), proven interval by interval; below 1 it proves chi's winding zero.
+
+    On an interval ``I`` of the axis, ``||E^H dF E H_b|| <= max |dF| sum_m |x_m| |y_m| / dist(lambda_m, jI)``
+    (``max |dF|`` from :meth:`EddyDifference.bound`, the distances exact), over ``intervals`` log-spaced
+    intervals between ``w_lo`` and ``w_max`` and the two tails; an interval whose bound is not below 1 is split
+    in two, ``rounds`` times at most. If ``||dF H|| < 1`` everywhere on the axis, ``det(I - t dF H)`` is nonzero
+    for every ``t`` in [0, 1], so chi's winding equals that of ``t = 0``: zero (homotopy).
+    """
+    lam = block.lam
+    ww = lam[np.isfinite(lam)]
+    w_lo = max(float(np.abs(ww).min()) * 1e-3, 1e-6)
+    edges = np.geomspace(w_lo, w_max, intervals + 1)
+    a = np.concatenate([[0.0], edges[:-1], [w_max]])
+    b = np.concatenate([[w_lo], edges[1:], [np.inf]])
+    gain = np.linalg.norm(block._x, axis=0) * np.linalg.norm(block._y, axis=1)      # |x_m| |y_m|
+    worst = 0.0
+    for _ in range(rounds + 1):
+        df = block.delta_f.bound(a, b)
+        hb = _h_bound(lam, gain, a, b)
+        if not symmetric:                                   # the paired block: the negative half, [-b, -a]
+            hb = np.maximum(hb, _h_bound(lam, gain, -b, -a))
+        prod = df * hb
+        ok = prod < 1.0
+        worst = max(worst, float(prod[ok].max(initial=0.0)))
+        if ok.all():
+            return worst
+        split = ~ok
+        if (split & ((a <= 0) | ~np.isfinite(b))).any():
+            return float("inf")                             # a tail is not split: the bound fails
+        m = np.sqrt(a[split] * b[split])
+        a, b = np.concatenate([a[split], m]), np.concatenate([m, b[split]])
+    return float("inf")
+
+
+def _h_bound(lam: np.ndarray, gain: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``sum_m gain_m / dist(lambda_m, j[a, b])`` per interval (an upper bound of ``||H_b(jw)||`` there)."""
+    gap = np.maximum(np.maximum(a[:, None] - lam.imag[None, :], lam.imag[None, :] - b[:, None]), 0.0)
+    with np.errstate(divide="ignore"):
+        return (gain[None, :] / np.hypot(lam.real[None, :], gap)).sum(axis=1)
+
+
 def _winding(block: _Block, w_max: float, symmetric: bool) -> float:
     """Change of arg chi(jw) / (2 pi) over w in (-w_max, w_max), refined until every step is small."""
     lam = block.lam
@@ -257,7 +358,9 @@ def exact_verdict(lin: LinearClosedLoop, form: ModalForm, fits: dict[str, EddyFi
             count += mult * int(np.sum(lam.real > 0))
             exact = lam
         else:
-            count += mult * (int(np.sum(lam.real > 0)) - _winding(b, w_max, symmetric=not blk.paired))
+            proven = delta_f.boundable and small_gain(b, w_max, symmetric=not blk.paired) < 1.0
+            turns = 0.0 if proven else _winding(b, w_max, symmetric=not blk.paired)
+            count += mult * (int(np.sum(lam.real > 0)) - turns)
             real = np.abs(lam.imag) <= 1e-9 * np.abs(lam)
             refine = visible & (np.abs(lam) <= 2 * np.pi * f_cap_hz) & (blk.paired | (lam.imag >= 0) | real)
             cut = refine & ~oscillatory(lam)          # near the branch cut, heavily damped (Newton walks them onto it)
