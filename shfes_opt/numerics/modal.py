@@ -307,6 +307,24 @@ class ModalTransfer:
                 out = out + (resolvent(s.conj(), lam) @ res).conj()
         return out
 
+    def diagonal_derivatives(self, w: np.ndarray, channel: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``G_kk(jw)``, ``dG_kk/dw`` and ``d2G_kk/dw2`` at frequencies ``w`` [rad/s], channel ``channel[i]`` at
+        ``w[i]``: the modal sum's terms ``r / (jw - l)``, ``-j r / (jw - l)^2`` and ``-2 r / (jw - l)^3``."""
+        s = 1j * np.asarray(w, float)
+        channel = np.asarray(channel)
+        g = np.diag(self.d)[channel].astype(complex)
+        g1, g2 = np.zeros(s.size, complex), np.zeros(s.size, complex)
+        for lam, res, paired in self._diagonal_terms:
+            for lm, rs in ((lam, res), (lam.conj(), res.conj())) if paired else ((lam, res),):
+                r = resolvent(s, lm)
+                t = rs[:, channel].T * r
+                g += t.sum(axis=1)
+                t *= r
+                g1 -= 1j * t.sum(axis=1)
+                t *= r
+                g2 -= 2.0 * t.sum(axis=1)
+        return g, g1, g2
+
     def check(self, s: np.ndarray) -> float:
         """Largest relative difference between the modal sum and direct block solves at the points ``s``."""
         s = np.atleast_1d(np.asarray(s, complex))
@@ -321,6 +339,37 @@ class ModalTransfer:
                 scale = max(np.abs(direct).max(), 1e-300)
                 worst = max(worst, float(np.abs(modal[i] - direct).max() / scale))
         return worst
+
+
+#: :func:`diagonal_peaks`' Newton steps: converged when the step is below this fraction of the frequency.
+PEAK_NEWTON_TOL = 1e-12
+PEAK_NEWTON_MAX_IT = 20
+
+
+def _peak_newton(transfer: ModalTransfer, w: np.ndarray, chan: np.ndarray, delta: np.ndarray, w_min: float,
+                 w_max: float) -> tuple[np.ndarray, np.ndarray]:
+    """Local maxima of ``|G_kk(jw)|`` by Newton's method on ``f' = 0``, ``f = |G|^2`` (``f'/2 = Re(conj(G) G')``,
+    ``f''/2 = |G'|^2 + Re(conj(G) G'')``), from ``w``, channel ``chan``: converged where every iterate stayed within
+    ``delta`` of the start, inside ``[w_min, w_max]``, with ``f'' < 0`` (a maximum). Returns the frequencies and
+    which converged (to :data:`PEAK_NEWTON_TOL`)."""
+    w0, w = np.asarray(w, float), np.array(w, float)
+    todo, ok = np.ones(w.size, bool), np.zeros(w.size, bool)
+    for _ in range(PEAK_NEWTON_MAX_IT):
+        idx = np.flatnonzero(todo)
+        if not idx.size:
+            break
+        g, g1, g2 = transfer.diagonal_derivatives(w[idx], chan[idx])
+        f1 = (g.conj() * g1).real
+        f2 = np.abs(g1) ** 2 + (g.conj() * g2).real
+        with np.errstate(divide="ignore", invalid="ignore"):
+            step = np.where(f2 < 0, -f1 / f2, np.nan)
+        new = w[idx] + step
+        bad = ~np.isfinite(new) | (np.abs(new - w0[idx]) > delta[idx]) | (new < w_min) | (new > w_max)
+        done = ~bad & (np.abs(step) <= PEAK_NEWTON_TOL * np.abs(new))
+        w[idx[~bad]] = new[~bad]
+        ok[idx[done]] = True
+        todo[idx[bad | done]] = False
+    return w, ok
 
 
 #: :func:`diagonal_peaks`' pruning: after the first zoom level, candidates below this fraction of their channel's
@@ -350,7 +399,11 @@ def diagonal_peaks(transfer: ModalTransfer, poles: np.ndarray, *, w_min: float, 
     own (a lightly damped pole kept by the same rule as without pruning), zoomed in its own window; so pruning at
     :data:`PRUNE` = 0.9 changes a peak by at most the zoom's own accuracy, 1e-6 (tested against ``prune=None``,
     which zooms every candidate: at most 6e-8 relative over the committed results' checks, and 6.5-9x less time in
-    this function, ``benchmarks/bench_peaks.py``).
+    this function, ``benchmarks/bench_peaks.py``). With pruning, the surviving candidates are then not zoomed but
+    taken to their local maximum by Newton's method on ``d|G_kk|^2/dw`` (:func:`_peak_newton`, the modal sum's
+    exact derivatives), each within one first-level sample spacing of its best sample, to a relative 1e-12 in
+    frequency; only those it does not converge for are zoomed the remaining levels. The peaks are then exact local
+    maxima, never below the zoom's (which falls short of them by up to 7e-9 on the robust schedule's draws).
 
     With ``local`` each channel's entry is instead the list of its refined local maxima ``(w, |G_kk|)``
     (candidates that converged to one maximum, within 1e-4 in frequency, merged), largest first.
@@ -397,6 +450,16 @@ def diagonal_peaks(transfer: ModalTransfer, poles: np.ndarray, *, w_min: float, 
             top = np.zeros(n_ch)
             np.maximum.at(top, chan, best)
             live = live[best[live] >= prune * top[chan[live]]]
+            # Newton's method on d|G|^2/dw from each survivor's best sample, kept within one sample spacing of
+            # it; the candidates it does not converge for are zoomed as before
+            w_nt, ok = _peak_newton(transfer, best_w[live], chan[live], h[live], w_min, w_max)
+            v = np.abs(transfer.diagonal_derivatives(w_nt[ok], chan[live][ok])[0])
+            won = live[ok]
+            better = v > best[won]
+            best[won[better]], best_w[won[better]] = v[better], w_nt[ok][better]
+            live = live[~ok]
+            if not live.size:
+                break
     results = []
     for k in range(n_ch):
         sel = np.flatnonzero(chan == k)
