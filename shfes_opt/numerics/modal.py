@@ -262,7 +262,10 @@ class ModalTransfer:
         s = np.atleast_1d(np.asarray(s, complex))
         blk = self.form.blocks[k]
         r = resolvent(s, blk.lam)                                    # (ns, m)
-        return np.einsum("pm,sm,mq->spq", self.cm[k], r, self.bm[k], optimize=True)
+        cm, bm = self.cm[k], self.bm[k]
+        step = max(1, 2_000_000 // max(cm.size, 1))                 # (points, p, m) products of bounded size
+        return np.concatenate([(cm[None, :, :] * r[i:i + step, None, :]) @ bm for i in range(0, s.size, step)]) \
+            if s.size else np.zeros((0, cm.shape[0], bm.shape[1]), complex)
 
     def __call__(self, s: np.ndarray) -> np.ndarray:
         """``G(s)`` at complex points ``s``, shape ``(len(s), p, q)``."""

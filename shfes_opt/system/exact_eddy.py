@@ -56,8 +56,8 @@ from shfes_opt.system.closedloop import LinearClosedLoop
 MAX_PHASE_STEP = 0.5
 NEWTON_TOL = 1e-11
 NEWTON_MAX_IT = 15
-#: :func:`small_gain`'s log-spaced intervals over ``[w_lo, w_max]`` and its rounds of splitting those that fail.
-SMALL_GAIN_INTERVALS = 400
+#: :func:`small_gain`'s log-spaced intervals per decade and its rounds of splitting those that fail.
+SMALL_GAIN_PER_DECADE = 35
 SMALL_GAIN_ROUNDS = 6
 
 
@@ -66,6 +66,7 @@ class EddyDifference:
 
     def __init__(self, fits: dict[str, EddyFit]):
         self._axis = np.array([GROUPS.index(g) for g in AXIS_GROUPS])
+        self._grids: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self._data = []
         for g in GROUPS:
             fit = fits[g]
@@ -85,6 +86,16 @@ class EddyDifference:
         """Whether :meth:`bound` applies: every group's exact model fractional (with alpha <= 1) or none."""
         return all(kind == "none" or (kind == "fractional" and 0 < par["alpha"] <= 1)
                    for kind, par, *_ in self._data)
+
+    def grid_bound(self, lo: float, hi: float, intervals: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The intervals ``[0, 10^lo]``, ``intervals`` log-spaced ones up to ``10^hi`` and ``[10^hi, inf)``
+        [rad/s], and :meth:`bound` on them, ``(a, b, bound)``; kept for the next call with the same grid."""
+        key = (float(lo), float(hi), int(intervals))
+        if key not in self._grids:
+            edges = np.logspace(lo, hi, intervals + 1)
+            a, b = np.r_[0.0, edges[:-1], edges[-1]], np.r_[edges[0], edges[1:], np.inf]
+            self._grids[key] = (a, b, self.bound(a, b))
+        return self._grids[key]
 
     def bound(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """Upper bounds of ``max_axes |dF(jw)|`` over each interval ``0 <= a <= w <= b <= inf`` [rad/s].
@@ -271,27 +282,29 @@ def _residues(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return (x.T[:, :, None] * y[:, None, :]).reshape(x.shape[1], -1)
 
 
-def small_gain(block: _Block, w_max: float, symmetric: bool, intervals: int = SMALL_GAIN_INTERVALS,
+def small_gain(block: _Block, w_max: float, symmetric: bool, per_decade: int = SMALL_GAIN_PER_DECADE,
                rounds: int = SMALL_GAIN_ROUNDS) -> float:
     """The largest bound of ``||dF(jw) H_b(jw)||`` over the imaginary axis (``w >= 0`` for a real block, both
     signs for the paired one), proven interval by interval; below 1 it proves chi's winding zero.
 
     On an interval ``I`` of the axis, ``||E^H dF E H_b|| <= max |dF| sum_m |x_m| |y_m| / dist(lambda_m, jI)``
-    (``max |dF|`` from :meth:`EddyDifference.bound`, the distances exact), over ``intervals`` log-spaced
-    intervals between ``w_lo`` and ``w_max`` and the two tails; an interval whose bound is not below 1 is split
+    (``max |dF|`` from :meth:`EddyDifference.bound`, the distances exact), over ``per_decade`` log-spaced
+    intervals a decade from below ``w_lo`` to above ``w_max`` (whole decades), and the two tails; an interval whose bound is not below 1 is split
     in two, ``rounds`` times at most. If ``||dF H|| < 1`` everywhere on the axis, ``det(I - t dF H)`` is nonzero
     for every ``t`` in [0, 1], so chi's winding equals that of ``t = 0``: zero (homotopy).
     """
     lam = block.lam
     ww = lam[np.isfinite(lam)]
-    w_lo = max(float(np.abs(ww).min()) * 1e-3, 1e-6)
-    edges = np.geomspace(w_lo, w_max, intervals + 1)
-    a = np.concatenate([[0.0], edges[:-1], [w_max]])
-    b = np.concatenate([[w_lo], edges[1:], [np.inf]])
+    # whole decades, so that the intervals (and dF's bounds on them, kept by the EddyDifference) are the same
+    # from speed to speed
+    lo = np.floor(np.log10(max(float(np.abs(ww).min()) * 1e-3, 1e-6)))
+    hi = np.ceil(np.log10(w_max))
+    a, b, df = block.delta_f.grid_bound(lo, hi, int(per_decade * (hi - lo)))
     gain = np.linalg.norm(block._x, axis=0) * np.linalg.norm(block._y, axis=1)      # |x_m| |y_m|
     worst = 0.0
-    for _ in range(rounds + 1):
-        df = block.delta_f.bound(a, b)
+    for round_ in range(rounds + 1):
+        if round_:
+            df = block.delta_f.bound(a, b)
         hb = _h_bound(lam, gain, a, b)
         if not symmetric:                                   # the paired block: the negative half, [-b, -a]
             hb = np.maximum(hb, _h_bound(lam, gain, -b, -a))
@@ -341,10 +354,11 @@ def _winding(block: _Block, w_max: float, symmetric: bool) -> float:
     return 2 * turns if symmetric else turns
 
 
-def exact_verdict(lin: LinearClosedLoop, form: ModalForm, fits: dict[str, EddyFit], speed_rpm: float,
-           f_cap_hz: float = 1000.0) -> ExactEddyResult:
-    """Exact-eddy root count and refined roots of a linear closed loop (see the module docstring)."""
-    delta_f = EddyDifference(fits)
+def exact_verdict(lin: LinearClosedLoop, form: ModalForm, fits: dict[str, EddyFit] | EddyDifference,
+                  speed_rpm: float, f_cap_hz: float = 1000.0) -> ExactEddyResult:
+    """Exact-eddy root count and refined roots of a linear closed loop (see the module docstring); ``fits`` the
+    plant's eddy fits or their :class:`EddyDifference` (:attr:`~shfes_opt.system.plant.Plant.eddy_difference`)."""
+    delta_f = fits if isinstance(fits, EddyDifference) else EddyDifference(fits)
     tr = form.transfer(lin.C["i_coil"], lin.B[:, lin.input_slice("d_eddy")])
     fitted = form.poles()
     w_max = 1e3 * max(float(np.abs(fitted).max()), 1.0)
