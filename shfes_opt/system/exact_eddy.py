@@ -289,9 +289,10 @@ def small_gain(block: _Block, w_max: float, symmetric: bool, per_decade: int = S
 
     On an interval ``I`` of the axis, ``||E^H dF E H_b|| <= max |dF| sum_m |x_m| |y_m| / dist(lambda_m, jI)``
     (``max |dF|`` from :meth:`EddyDifference.bound`, the distances exact), over ``per_decade`` log-spaced
-    intervals a decade from below ``w_lo`` to above ``w_max`` (whole decades), and the two tails; an interval whose bound is not below 1 is split
-    in two, ``rounds`` times at most. If ``||dF H|| < 1`` everywhere on the axis, ``det(I - t dF H)`` is nonzero
-    for every ``t`` in [0, 1], so chi's winding equals that of ``t = 0``: zero (homotopy).
+    intervals a decade from the whole decade below ``w_lo`` to the one above ``w_max``, and the two tails; an
+    interval whose bound is not below 1 is split in two, ``rounds`` times at most. If ``||dF H|| < 1`` everywhere
+    on the axis, ``det(I - t dF H)`` is nonzero for every ``t`` in [0, 1], so chi's winding equals that of
+    ``t = 0``: zero (homotopy).
     """
     lam = block.lam
     ww = lam[np.isfinite(lam)]

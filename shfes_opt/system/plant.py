@@ -132,7 +132,8 @@ class Plant:
     def eddy_difference(self):
         """The exact eddy response less its fit per axis (:class:`~shfes_opt.system.exact_eddy.EddyDifference`),
         made once per plant: the exact-eddy verdict at every speed uses it, and it keeps its bounds."""
-        from shfes_opt.system.exact_eddy import EddyDifference     # exact_eddy imports the loop, which imports this
+        # exact_eddy imports the closed loop, which imports this module
+        from shfes_opt.system.exact_eddy import EddyDifference
 
         return EddyDifference(self.eddy_fits)
 
