@@ -10,7 +10,7 @@ import pytest
 from scipy.optimize import linear_sum_assignment
 
 from shfes_opt.analysis.metrics import modal_form_of
-from shfes_opt.numerics.modal import block_eigvals, diagonal_peaks
+from shfes_opt.numerics.modal import block_eigvals, diagonal_peaks, modal_form
 from shfes_opt.system.symmetry import (
     closed_loop_basis,
     describe_mode,
@@ -153,3 +153,23 @@ def test_pruned_peaks_equal_the_full_zoom_over_the_committed_schedule(plant):
         for a, b in zip(fast, full):
             assert a.peak_abs == pytest.approx(b.peak_abs, rel=1e-6), (rpm, a, b)
             assert a.w_peak_rad_per_s == pytest.approx(b.w_peak_rad_per_s, rel=1e-5), (rpm, a, b)
+            assert a.peak_abs >= b.peak_abs * (1 - 1e-12), (rpm, a, b)      # Newton's maxima: never below the zoom
+
+
+@pytest.mark.parametrize("zeta", [0.005, 0.05, 0.25])
+def test_peak_of_a_second_order_resonance_against_its_closed_form(zeta):
+    """H = w0^2 / (s^2 + 2 zeta w0 s + w0^2) peaks at w0 sqrt(1 - 2 zeta^2) with 1 / (2 zeta sqrt(1 - zeta^2)):
+    the peak search with Newton's steps (the default) to 1e-12 in value and 1e-9 in frequency, the zoom alone
+    (``newton=False``) to its stated 1e-6."""
+    w0 = 2 * np.pi * 120.0
+    a = np.array([[0.0, 1.0], [-w0**2, -2 * zeta * w0]])
+    form = modal_form(a)
+    tr = form.transfer(np.array([[1.0, 0.0]]), np.array([[0.0], [w0**2]]), np.zeros((1, 1)))
+    peak = 1 / (2 * zeta * np.sqrt(1 - zeta**2))
+    w_peak = w0 * np.sqrt(1 - 2 * zeta**2)
+    kw = dict(w_min=2 * np.pi * 0.1, w_max=2 * np.pi * 5000)
+    (got,) = diagonal_peaks(tr, form.poles(), **kw)
+    assert got.peak_abs == pytest.approx(peak, rel=1e-12)
+    assert got.w_peak_rad_per_s == pytest.approx(w_peak, rel=1e-9)
+    (zoom,) = diagonal_peaks(tr, form.poles(), newton=False, **kw)
+    assert zoom.peak_abs == pytest.approx(peak, rel=1e-6) and zoom.peak_abs <= got.peak_abs

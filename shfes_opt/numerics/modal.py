@@ -382,7 +382,7 @@ PRUNE = 0.9
 
 def diagonal_peaks(transfer: ModalTransfer, poles: np.ndarray, *, w_min: float, w_max: float, n: int = 400,
                    zeta_light: float = 0.3, n_zoom: int = 15, levels: int = 4, keep: float = 0.7,
-                   local: bool = False, prune: float | None = PRUNE) -> list:
+                   local: bool = False, prune: float | None = PRUNE, newton: bool = True) -> list:
     """Peak of |G_kk(jw)| over ``[w_min, w_max]`` [rad/s] for every diagonal channel k.
 
     A log grid of ``n`` points finds the broad maxima; every lightly damped pole (damping ratio below
@@ -407,6 +407,7 @@ def diagonal_peaks(transfer: ModalTransfer, poles: np.ndarray, *, w_min: float, 
     exact derivatives), each within one first-level sample spacing of its best sample, to a relative 1e-12 in
     frequency; only those it does not converge for are zoomed the remaining levels. The peaks are then exact local
     maxima, never below the zoom's (which falls short of them by up to 7e-9 on the robust schedule's draws).
+    ``newton=False`` zooms every level instead (the previous code path).
 
     With ``local`` each channel's entry is instead the list of its refined local maxima ``(w, |G_kk|)``
     (candidates that converged to one maximum, within 1e-4 in frequency, merged), largest first.
@@ -453,6 +454,8 @@ def diagonal_peaks(transfer: ModalTransfer, poles: np.ndarray, *, w_min: float, 
             top = np.zeros(n_ch)
             np.maximum.at(top, chan, best)
             live = live[best[live] >= prune * top[chan[live]]]
+            if not newton:
+                continue
             # Newton's method on d|G|^2/dw from each survivor's best sample, kept within one sample spacing of
             # it; the candidates it does not converge for are zoomed as before
             w_nt, ok = _peak_newton(transfer, best_w[live], chan[live], h[live], w_min, w_max)

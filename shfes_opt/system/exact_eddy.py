@@ -356,9 +356,10 @@ def _winding(block: _Block, w_max: float, symmetric: bool) -> float:
 
 
 def exact_verdict(lin: LinearClosedLoop, form: ModalForm, fits: dict[str, EddyFit] | EddyDifference,
-                  speed_rpm: float, f_cap_hz: float = 1000.0) -> ExactEddyResult:
+                  speed_rpm: float, f_cap_hz: float = 1000.0, prove: bool = True) -> ExactEddyResult:
     """Exact-eddy root count and refined roots of a linear closed loop (see the module docstring); ``fits`` the
-    plant's eddy fits or their :class:`EddyDifference` (:attr:`~shfes_opt.system.plant.Plant.eddy_difference`)."""
+    plant's eddy fits or their :class:`EddyDifference` (:attr:`~shfes_opt.system.plant.Plant.eddy_difference`).
+    ``prove=False`` counts by the sampled winding alone, without trying :func:`small_gain` first."""
     delta_f = fits if isinstance(fits, EddyDifference) else EddyDifference(fits)
     tr = form.transfer(lin.C["i_coil"], lin.B[:, lin.input_slice("d_eddy")])
     fitted = form.poles()
@@ -373,7 +374,7 @@ def exact_verdict(lin: LinearClosedLoop, form: ModalForm, fits: dict[str, EddyFi
             count += mult * int(np.sum(lam.real > 0))
             exact = lam
         else:
-            proven = delta_f.boundable and small_gain(b, w_max, symmetric=not blk.paired) < 1.0
+            proven = prove and delta_f.boundable and small_gain(b, w_max, symmetric=not blk.paired) < 1.0
             turns = 0.0 if proven else _winding(b, w_max, symmetric=not blk.paired)
             count += mult * (int(np.sum(lam.real > 0)) - turns)
             real = np.abs(lam.imag) <= 1e-9 * np.abs(lam)
