@@ -392,8 +392,8 @@ void {p}_step({p}_state* s, const {T} u_volts[5], {T} omega_rad_per_s, {T} dac_v
 #define {M}_N_STATE {n}
 #define {M}_N_THETA {nt}
 #define {M}_DELAY_SAMPLES {dc.delay}
-#define {M}_SAMPLE_RATE_HZ {_lit(fs, PRECISIONS['double'])}
-#define {M}_DAC_LIMIT_V {_lit(lim, PRECISIONS['double'])}
+#define {M}_SAMPLE_RATE_HZ {_lit(fs, prec)}
+#define {M}_DAC_LIMIT_V {_lit(lim, prec)}
 
 #ifdef __cplusplus
 extern "C" {{
