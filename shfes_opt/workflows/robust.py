@@ -8,9 +8,11 @@ and floors (when it claims any, else the check's defaults), fitted and exact edd
 the model loader refuses (e.g. one that breaks Ip <= 2 It) is *refused*: counted and reported apart, never a
 failure of the controller.
 
-Cost: a draw costs a plant build and a check (the plant is rebuilt from the drawn model file in each draw; the
-plant with the uncertain values as symbolic inputs that issue 17 asks for, so that a draw costs a check alone, is
-future work). The draws are independent: ``jobs`` processes on this machine, or a Dask distributed cluster
+Cost: a draw costs a plant build and a check. The plant is rebuilt from the drawn model file in each draw: the loop
+with the uncertain values as symbolic inputs (:mod:`shfes_opt.system.parametric`) is exact for most keys but
+approximates the housing's and the eddy fit's (it keeps the nominal reduction basis and fit poles), so it proposes
+plants to the worst-case search and the verdicts here stay the rebuilt plant's; the build is about 0.5 s of a
+schedule draw's 6.4 s (``benchmarks/bench_draw.py``). The draws are independent: ``jobs`` processes on this machine, or a Dask distributed cluster
 (``scheduler``, the optional ``dask`` extra). Workers receive plain data only (the target's path or object, the
 uncertainty file's path, the draw's index and point) and rebuild everything else, since CasADi callbacks do not
 pickle; BLAS runs on one thread in every draw. Records hold no wall times and are ordered by draw index, so the
