@@ -62,7 +62,7 @@ def _main(args) -> int:
         raise InputError(folder, FILE_KEY, str(folder), "is not a folder (give a result folder)")
     out = Path(args.out) if args.out is not None else folder / REPORT_NAME
     _check_out(out)
-    result = read_folder(folder, skip=(out,))
+    result = read_folder(folder, skip=(out, folder / REPORT_NAME))     # never an earlier page
     with stage("rendering the page"):
         page = report_html.render(result).encode("utf-8")
     try:

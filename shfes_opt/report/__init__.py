@@ -22,7 +22,7 @@ def write_report(folder: str | Path, out: str | Path | None = None) -> Path:
     """Read the result folder ``folder``, render its page and write it to ``out`` (default ``folder/report.html``)
     whole or not at all; returns the page's path."""
     target = Path(out) if out is not None else Path(folder) / REPORT_NAME
-    result = read_folder(folder, skip=(target,))
+    result = read_folder(folder, skip=(target, Path(folder) / REPORT_NAME))     # never an earlier page
     page = render(result)
     write_bytes_atomic(target, page.encode("utf-8"))
     return target
