@@ -189,7 +189,7 @@ def _claims_rows(claims: dict) -> list[tuple[str, Any]]:
 
 def _claims(r: ResultFolder) -> str:
     out = ["<h2>Claims and what checked them</h2>\n"]
-    found = False
+    found = checked = False
     for name in ("controller.toml", "schedule.json"):
         note = r.params.get(name)
         if note is None:
@@ -204,7 +204,7 @@ def _claims(r: ResultFolder) -> str:
             out.append(f"<p class=\"note\">{escape(name)}: not read ({escape(note.error)})</p>\n")
     ver = _get(r.json.get("report.json"), "verification")
     if isinstance(ver, dict) and r.kind.name in ("tune", "schedule"):
-        found = True
+        found = checked = True
         out.append("<h3>Checked by the re-verification (report.json, verification)</h3>\n")
         out.append(f"<p>Verdict: {_verdict(ver.get('passed'))}</p>\n" + kv_table(scalars(ver)))
         plants = ver.get("plants")
@@ -237,13 +237,17 @@ def _claims(r: ResultFolder) -> str:
                 [{k: v for k, v in x.items() if _flat(v)} for x in rob["rounds"] if isinstance(x, dict)]))
     if r.kind.name == "monte-carlo":
         rep = r.json.get("report.json", {})
-        found = True
+        found = checked = True
         out.append("<p>A Monte Carlo certificate: the draws of the uncertainty box checked against the floors "
                    f"(report.json). The file checked: <code>{escape(fmt(rep.get('file')))}</code>, SHA-256 "
                    f"<code>{escape(fmt(rep.get('file_sha256')))}</code>; it claims the box: "
                    f"{escape(fmt(rep.get('claimed')))}; verdict: {_verdict(rep.get('passed'))}.</p>\n")
     if not found:
         out.append("<p class=\"note\">The folder holds no claims.</p>\n")
+    elif not checked:
+        out.append("<p class=\"note\">No check of these claims is recorded in this folder"
+                   + (" (a simulation does not check claims: its own verdict is under Key results)"
+                      if r.kind.name == "simulation" else "") + ".</p>\n")
     return "".join(out)
 
 
