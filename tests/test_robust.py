@@ -121,8 +121,9 @@ def test_the_command_writes_the_folder_and_exits_1_on_a_failing_draw(tmp_path, c
     assert f"draw 2 fails damping (least damping {float(row['min_damping_ratio']):.4g}" in said
     assert "failing/draw-2.toml" in said
     assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()) == [
-        "draws.csv", "failing/draw-2.toml", "report.json", "robust.png", "uncertainty.toml"]
+        "draws.csv", "failing/draw-2.toml", "model.toml", "report.json", "robust.png", "uncertainty.toml"]
     assert Path(out / "uncertainty.toml").read_bytes() == read_input_file(UNCERTAINTY)
+    assert Path(out / "model.toml").read_bytes() == read_input_file(s.DATA / "models" / "shfes-100kwh.toml")
 
 
 def test_a_robust_claim_names_the_box_its_draws_come_from(tmp_path, capsys):

@@ -256,10 +256,11 @@ class MonteCarloResult(Result):
                 for d in self.failing}
 
     def files(self) -> dict[str, bytes]:
-        """``report.json``, ``draws.csv``, the uncertainty file as read (``uncertainty.toml``), ``robust.png`` and
-        every failing draw's model file; the same bytes for any number of workers."""
+        """``report.json``, ``draws.csv``, the uncertainty file as read (``uncertainty.toml``) and the model file
+        it varies as read (``model.toml``: with the uncertainty file and a draw's row, the draw's plant), ``robust.png``
+        and every failing draw's model file; the same bytes for any number of workers."""
         return {"report.json": json_bytes(self.summary()), "draws.csv": csv_bytes(self.rows()),
-                "uncertainty.toml": self.uncertainty_bytes,
+                "uncertainty.toml": self.uncertainty_bytes, "model.toml": self.model_text.encode(),
                 **{n: png_bytes(f) for n, f in self.plot().items()}, **self.failing_models()}
 
     def plot(self) -> dict[str, Figure]:
