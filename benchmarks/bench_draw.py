@@ -111,9 +111,9 @@ def main() -> None:
             "linearisation": lambda rpm: cl.linearize(rpm * RPM, plan.theta(rpm)),
             "modal form (3 blocks' eigendecompositions)": lambda rpm: metrics.modal_form_of(cl, lins[rpm]),
             "exact-eddy verdict, small-gain proof": lambda rpm: exact_eddy.exact_verdict(
-                lins[rpm], forms[rpm], plant.eddy_difference, rpm),
+                lins[rpm], forms[rpm], plant.eddy_fits, rpm),
             "exact-eddy verdict, sampled winding (baseline)": lambda rpm: exact_eddy.exact_verdict(
-                lins[rpm], forms[rpm], plant.eddy_difference, rpm, prove=False),
+                lins[rpm], forms[rpm], plant.eddy_fits, rpm, prove=False),
             "sensitivity peaks, Newton": lambda rpm: modal.diagonal_peaks(trs[rpm], forms[rpm].poles(), **band),
             "sensitivity peaks, zoom (baseline)": lambda rpm: modal.diagonal_peaks(trs[rpm], forms[rpm].poles(),
                                                                                     newton=False, **band),

@@ -287,7 +287,7 @@ def speed_metrics(cl: ClosedLoop, speed_rpm: float, theta: np.ndarray | None = N
     lam = form.poles()
     max_re = float(lam.real.max())
     zeta = float(damping_ratios(lam)[np.abs(lam) <= 2 * np.pi * f_cap_hz].min())
-    ex = exact_verdict(lin, form, cl.plant.eddy_difference, speed_rpm, f_cap_hz) if exact else None
+    ex = exact_verdict(lin, form, cl.plant.eddy_fits, speed_rpm, f_cap_hz) if exact else None
     rb = rigid_body_poles(cl, form, f_cap_hz) if rigid else None
     if max_re >= 0 or not steady:
         return SpeedMetrics(float(speed_rpm), max_re, zeta, None, None, ex, lam, form, rb)

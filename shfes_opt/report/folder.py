@@ -17,7 +17,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
+from shfes_opt.control.controller import load_controller
 from shfes_opt.inputs.params import FILE_KEY, InputError, Provenance, one_line, read_input_file, read_toml
+from shfes_opt.inputs.uncertainty import load_uncertainty
+from shfes_opt.sim.scenario import load_scenario
+from shfes_opt.tuning.schedule import load_schedule
+from shfes_opt.tuning.spec import load_spec
 
 #: Largest JSON file read [bytes] (the largest committed one, a robust tune's report.json, is about 85 kB).
 MAX_JSON_BYTES = 16 << 20
@@ -176,12 +181,6 @@ def _entries_as_written(path: Path) -> tuple[Provenance, ...]:
 
 def read_params(folder: Path, names: set[str]) -> dict[str, ReadNote]:
     """The folder's parameter files, each read with its project reader."""
-    from shfes_opt.control.controller import load_controller
-    from shfes_opt.inputs.uncertainty import load_uncertainty
-    from shfes_opt.sim.scenario import load_scenario
-    from shfes_opt.tuning.schedule import load_schedule
-    from shfes_opt.tuning.spec import load_spec
-
     out: dict[str, ReadNote] = {}
     for name in ("controller.toml", "controller.source.toml", "start-controller.toml", "structure.toml",
                  "start.toml"):

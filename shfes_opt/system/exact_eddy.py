@@ -144,6 +144,23 @@ class EddyDifference:
         return np.stack(cols, axis=1)[:, self._axis]
 
 
+#: The last few plants' :class:`EddyDifference`, by their fits' dict (held, so that its id stays its own).
+_DIFFERENCES: dict[int, tuple[dict, EddyDifference]] = {}
+
+
+def eddy_difference(fits: dict[str, EddyFit]) -> EddyDifference:
+    """The :class:`EddyDifference` of a plant's eddy fits, made once and kept for the plant's next speeds (and the
+    bounds it keeps with it); the last 8 plants' are kept."""
+    hit = _DIFFERENCES.get(id(fits))
+    if hit is not None and hit[0] is fits:
+        return hit[1]
+    out = EddyDifference(fits)
+    _DIFFERENCES[id(fits)] = (fits, out)
+    while len(_DIFFERENCES) > 8:
+        _DIFFERENCES.pop(next(iter(_DIFFERENCES)))
+    return out
+
+
 @dataclass(frozen=True)
 class ExactEddyResult:
     """Exact-eddy verdict at one speed.
@@ -358,9 +375,9 @@ def _winding(block: _Block, w_max: float, symmetric: bool) -> float:
 def exact_verdict(lin: LinearClosedLoop, form: ModalForm, fits: dict[str, EddyFit] | EddyDifference,
                   speed_rpm: float, f_cap_hz: float = 1000.0, prove: bool = True) -> ExactEddyResult:
     """Exact-eddy root count and refined roots of a linear closed loop (see the module docstring); ``fits`` the
-    plant's eddy fits or their :class:`EddyDifference` (:attr:`~shfes_opt.system.plant.Plant.eddy_difference`).
+    plant's eddy fits (their :func:`eddy_difference`, kept from speed to speed) or an :class:`EddyDifference`.
     ``prove=False`` counts by the sampled winding alone, without trying :func:`small_gain` first."""
-    delta_f = fits if isinstance(fits, EddyDifference) else EddyDifference(fits)
+    delta_f = fits if isinstance(fits, EddyDifference) else eddy_difference(fits)
     tr = form.transfer(lin.C["i_coil"], lin.B[:, lin.input_slice("d_eddy")])
     fitted = form.poles()
     w_max = 1e3 * max(float(np.abs(fitted).max()), 1.0)

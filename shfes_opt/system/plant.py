@@ -129,15 +129,6 @@ class Plant:
         return {"x": x, "p": p, "ode": res["xdot"]}
 
     @cached_property
-    def eddy_difference(self):
-        """The exact eddy response less its fit per axis (:class:`~shfes_opt.system.exact_eddy.EddyDifference`),
-        made once per plant: the exact-eddy verdict at every speed uses it, and it keeps its bounds."""
-        # exact_eddy imports the closed loop, which imports this module
-        from shfes_opt.system.exact_eddy import EddyDifference
-
-        return EddyDifference(self.eddy_fits)
-
-    @cached_property
     def housing_mass(self) -> np.ndarray:
         """Mass matrix of the housing coordinates ``housing_q`` [kg, kg m^2]: the FE mass matrix of all 144 DOF
         (housing "full"), the reduced model's (the identity: its modes are mass-normalised, "flexible"), or

@@ -322,8 +322,8 @@ def monte_carlo(target: Controller | GainSchedule | PathLike, uncertainty: PathL
     """Check a controller or schedule on ``draws`` random plants of an uncertainty box.
 
     A draw costs a plant build and a check: the plant is rebuilt per draw from the drawn model file (measured,
-    one core: about 0.5 s for the build and 2.1 s for the check of ``results/tune-5000`` over 4750-5250 rpm,
-    51 speeds, about 40 ms a speed).
+    one core, ``benchmarks/bench_draw.py``: 0.37 s for the build and 6.2 s for the check of the robust schedule
+    over its 251 speeds, 25 ms a speed).
 
     Parameters
     ----------
