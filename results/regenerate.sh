@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # Regenerate every committed result folder from the committed inputs (models/, tuning/), in dependency order:
 # the schedule starts from results/tune-5000/controller.toml and the ramp simulations use the schedule.
-# About 3 h 5 min on 2 cores, an estimate from its parts, not timed whole: 8 min 13-27 s in four runs before the
+# About 2 h 40 min on 2 cores, an estimate from its parts, not timed whole: 8 min 13-27 s in four runs before the
 # robust lines; the robust 5000 rpm tune took 9 min, each of its 1,000-draw Monte Carlo runs 2360-2457 s on one
-# process (about 20 min each with --jobs 2); the robust schedule 16 min 23 s, its 1,000 draws 4912 s with --jobs 2
-# (82 min) and the chain schedule's 200 about 15 min; issue 18's cross-2x tune about 2 min and its study 11 min. On the
+# process (about 20 min each with --jobs 2); the robust schedule 16 min 23 s, its 1,000 draws 3410 s with --jobs 2
+# (57 min, 2026-12-20) and the chain schedule's 200 about 15 min; issue 18's cross-2x tune about 2 min and its study 11 min. On the
 # same machine every file comes out byte-identical except wall times and real-time factors (another compiler or BLAS may round
 # the last bits differently: tests/test_simulate.py re-runs the lift-up and compares to 1e-6).
 #   bash results/regenerate.sh            (from the project root, with the package installed)
