@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # Regenerate every committed result folder from the committed inputs (models/, tuning/), in dependency order:
 # the schedule starts from results/tune-5000/controller.toml and the ramp simulations use the schedule.
-# About 2 h 40 min on 2 cores, an estimate from its parts, not timed whole: 8 min 13-27 s in four runs before the
+# About 3 h 20 min on 2 cores, an estimate from its parts, not timed whole: 8 min 13-27 s in four runs before the
 # robust lines; the robust 5000 rpm tune took 9 min, each of its 1,000-draw Monte Carlo runs 2360-2457 s on one
 # process (about 20 min each with --jobs 2); the robust schedule 16 min 23 s, its 1,000 draws 3410 s with --jobs 2
-# (57 min, 2026-12-20) and the chain schedule's 200 about 15 min; issue 18's cross-2x tune about 2 min and its study 11 min. On the
+# (57 min, 2026-12-20) and the chain schedule's 1,000 4287 s beside other jobs; issue 18's cross-2x tune about 2 min and its study 11 min. On the
 # same machine every file comes out byte-identical except wall times and real-time factors (another compiler or BLAS may round
 # the last bits differently: tests/test_simulate.py re-runs the lift-up and compares to 1e-6).
 #   bash results/regenerate.sh            (from the project root, with the package installed)
@@ -25,13 +25,13 @@ shfes-robust results/tune-5000/controller.toml --spec tuning/full-speed-robust.t
 shfes-analyze --sweep 0:5000:50 --controller tuning/baseline-mimo.toml --out results/sweep-baseline-mimo
 shfes-analyze --sweep 0:5000:50 --controller tuning/baseline-siso.toml --out results/sweep-baseline-siso
 shfes-schedule --jobs 2 --quiet
-# the robust schedule, from the chain schedule's design points; its certificate, and the chain schedule on the first
-# 200 of the same draws and floors (exit 1 if it has failing draws)
+# the robust schedule, from the chain schedule's design points; its certificate, and the chain schedule on the same
+# 1,000 draws and floors (exit 1 if it has failing draws)
 shfes-schedule --robust --spec tuning/schedule-robust.toml --jobs 2 --quiet --out results/schedule-2500-5000-robust
 shfes-robust results/schedule-2500-5000-robust/schedule.json --draws 1000 --seed 0 --jobs 2 --quiet \
   --out results/mc-schedule-2500-5000-robust
 shfes-robust results/schedule-2500-5000/schedule.json --spec tuning/schedule-robust.toml \
-  --uncertainty tuning/uncertainty.toml --box-scale 0.1 --draws 200 --seed 0 --jobs 2 --quiet \
+  --uncertainty tuning/uncertainty.toml --box-scale 0.1 --draws 1000 --seed 0 --jobs 2 --quiet \
   --out results/mc-schedule-2500-5000-box0.1 || [ $? -eq 1 ]
 S="shfes-simulate --quiet"
 $S fullspeed --controller results/tune-5000/controller.toml --decimate 10 --out results/sim-fullspeed-mimo
