@@ -23,7 +23,7 @@ every ``w``, ``det(I - t dF H)`` is nonzero on the whole axis for every ``t`` in
 identity does: not at all, and the exact count is the fitted one. The bound is proven on intervals of the axis,
 not sampled: the distances from the loop's poles to an interval bound ``||H||`` there, and the fit's residues
 and the fractional model's closed-form derivative bound ``|dF|`` (:meth:`EddyDifference.bound`). The committed
-loops' bound is 0.5-0.9 (their ``||dF H||`` itself is about 0.003). Where the bound does not fall below 1 (a
+loops' bound is 0.52-0.94 (their ``||dF H||`` itself is about 0.003). Where the bound does not fall below 1 (a
 fit that changes the count cannot pass it, nor can a slab model, which it does not cover), chi is sampled
 along the axis and its phase followed until every step is below :data:`MAX_PHASE_STEP` (:func:`_winding`).
 
