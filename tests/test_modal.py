@@ -156,6 +156,38 @@ def test_pruned_peaks_equal_the_full_zoom_over_the_committed_schedule(plant):
             assert a.peak_abs >= b.peak_abs * (1 - 1e-12), (rpm, a, b)      # Newton's maxima: never below the zoom
 
 
+def test_local_peaks_by_newton_are_the_zooms_local_maxima_merged(plant):
+    """``local=True`` (the goals' every local maximum) with Newton's refinement (the worst-case search's rows)
+    against the four-level zoom (the tuner's), on the committed schedule: every Newton maximum is one the zoom
+    found, within its 1e-6 and never below it; every zoom maximum is one of Newton's, within the zoom's
+    resolution in frequency (the zoom's list also holds one maximum twice where two candidates stop more than
+    the merge tolerance 1e-4 apart on it, which Newton's exact maxima do not)."""
+    from shfes_opt.analysis.metrics import SENS_BAND_HZ
+    from shfes_opt.system.closedloop import build_closed_loop
+    from shfes_opt.workflows.common import as_schedule
+
+    sched = as_schedule("results/schedule-2500-5000/schedule.json")
+    cl = build_closed_loop(plant, sched.structure)
+    for rpm in (2500.0, 2770.0, 3750.0, 5000.0):
+        lin = cl.linearize(rpm * RPM, sched.theta(rpm))
+        d = lin.input_slice("d_in")
+        form = modal_form_of(cl, lin)
+        tr = form.transfer(lin.C["e"], lin.B[:, d], lin.D["e"][:, d])
+        kw = dict(w_min=2 * np.pi * SENS_BAND_HZ[0], w_max=2 * np.pi * SENS_BAND_HZ[1], n=400, local=True)
+        by_newton = diagonal_peaks(tr, form.poles(), newton=True, **kw)
+        by_zoom = diagonal_peaks(tr, form.poles(), newton=False, **kw)
+        for k, (nt, zm) in enumerate(zip(by_newton, by_zoom)):
+            assert nt and zm
+            for w, v in nt:
+                near = [(wz, vz) for wz, vz in zm if abs(w / wz - 1) <= 1e-4]
+                assert near, (rpm, k, w)
+                vz = max(vz for _, vz in near)
+                assert v == pytest.approx(vz, rel=1e-6) and v >= vz * (1 - 1e-12), (rpm, k, w, v, vz)
+            for wz, _ in zm:
+                assert min(abs(wz / w - 1) for w, _ in nt) <= 1e-3, (rpm, k, wz)
+            assert len({round(w, 6) for w, _ in nt}) == len(nt)
+
+
 @pytest.mark.parametrize("zeta", [0.005, 0.05, 0.25])
 def test_peak_of_a_second_order_resonance_against_its_closed_form(zeta):
     """H = w0^2 / (s^2 + 2 zeta w0 s + w0^2) peaks at w0 sqrt(1 - 2 zeta^2) with 1 / (2 zeta sqrt(1 - zeta^2)):
@@ -173,3 +205,5 @@ def test_peak_of_a_second_order_resonance_against_its_closed_form(zeta):
     assert got.w_peak_rad_per_s == pytest.approx(w_peak, rel=1e-9)
     (zoom,) = diagonal_peaks(tr, form.poles(), newton=False, **kw)
     assert zoom.peak_abs == pytest.approx(peak, rel=1e-6) and zoom.peak_abs <= got.peak_abs
+    ((w_local, v_local), *_), = diagonal_peaks(tr, form.poles(), local=True, **kw)     # the goals' local maxima
+    assert v_local == pytest.approx(peak, rel=1e-12) and w_local == pytest.approx(w_peak, rel=1e-9)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -68,6 +69,48 @@ def bowl(x: np.ndarray, rpm: float) -> tuple[np.ndarray, np.ndarray]:
     return np.array([v]), g[None, :]
 
 
+class WithValues:
+    """``oscillator`` with a ``values`` method (the rows without their gradient), counting both kinds of call."""
+
+    def __init__(self):
+        self.full, self.values_only = 0, 0
+
+    def __call__(self, x, rpm):
+        self.full += 1
+        return oscillator(x, rpm)
+
+    def values(self, x, rpm):
+        self.values_only += 1
+        return oscillator(x, rpm)[0]
+
+
+def test_the_search_asks_for_gradients_only_where_it_uses_them():
+    """An evaluator with ``values``: the same worst plant, speed and value as without, and the gradient formed
+    only for the corner ranking and the local NLP (the sweeps, corners and pooling compare values)."""
+    lo, hi, nominal = np.array([0.8, 0.7, 0.9]), np.array([1.2, 1.3, 1.1]), np.ones(3)
+    speeds = np.linspace(2500.0, 5000.0, 11)
+    ev = WithValues()
+    (fast,), n_fast = search(ev, ["damping"], lo, hi, nominal, speeds)
+    (plain,), n_plain = search(oscillator, ["damping"], lo, hi, nominal, speeds)
+    assert np.array_equal(fast.x, plain.x) and fast.speed_rpm == plain.speed_rpm and fast.value == plain.value
+    assert n_fast == n_plain                                    # the same points (and speeds) visited
+    assert ev.values_only <= n_fast <= ev.values_only + ev.full  # a point's gradient may follow its values
+    assert ev.values_only >= len(speeds) and ev.full < ev.values_only
+
+
+def test_loop_rows_values_are_the_rows_of_the_full_evaluation(cl_mimo):
+    """``LoopRows.values`` (no derivative formed) gives the values of ``LoopRows.__call__`` bit for bit, on a loop
+    whose 'uncertain parameters' are the controller's last four tuning entries (the rows do not care what x is)."""
+    th = cl_mimo.controller.pack()
+    k = th.size - 4
+    loop = SimpleNamespace(cl=cl_mimo, n_controller_theta=k, theta=lambda own, x: np.r_[own[:k], x])
+    rows = LoopRows(loop, lambda rpm: th, load_spec(DEFAULT_SPEC).goals)
+    for scale in (1.0, 1.05):
+        v, g = rows(th[k:] * scale, 4900.0)
+        assert g.shape == (len(rows.names), 4) and np.isfinite(g).all()
+        assert np.array_equal(rows.values(th[k:] * scale, 4900.0), v)
+
+
 def test_the_local_stage_reaches_an_interior_maximum():
     lo, hi = -np.ones(3), np.ones(3)
     (worst,), _ = search(bowl, ["bowl"], lo, hi, np.zeros(3) + 0.9, np.array([1000.0, 2000.0, 3000.0]))
@@ -100,6 +143,26 @@ def test_loop_derivatives_of_a_slice_of_theta_are_those_columns_of_the_full_ones
         sub = np.zeros((4, *b[name].shape))
         np.add.at(sub, (b[name].par, b[name].rows, b[name].cols), b[name].values)
         assert np.array_equal(sub, dense[2:6]), name
+
+
+def test_contract_is_the_dense_sum_over_every_parameters_matrix(cl_mimo):
+    """``left dM_p right`` pair by pair for every p, against the dense derivative tensor: complex and real
+    vectors, several pairs at once, and a matrix without derivatives (C_e of a controller's theta)."""
+    derivs = LoopDerivatives(cl_mimo)
+    d = derivs(400.0, cl_mimo.controller.pack())
+    rng = np.random.default_rng(5)
+    for name in ("A", "B", "C_e"):
+        sd = d[name]
+        dense = np.zeros((derivs.n_theta, *sd.shape))
+        np.add.at(dense, (sd.par, sd.rows, sd.cols), sd.values)
+        left = rng.normal(size=(3, sd.shape[0])) + 1j * rng.normal(size=(3, sd.shape[0]))
+        for right in (rng.normal(size=(sd.shape[1], 3)) + 1j * rng.normal(size=(sd.shape[1], 3)),
+                      rng.normal(size=(sd.shape[1], 3))):
+            ref = np.einsum("kr,prc,ck->kp", left, dense, right)
+            got = sd.contract(left, right)
+            assert got.shape == (3, derivs.n_theta)
+            assert np.abs(got - ref).max() <= 1e-12 * max(np.abs(ref).max(), 1e-300), name
+    assert d["A"].touched.size < d["A"].shape[0]        # the rows without a derivative are left out
 
 
 def guarded(x: np.ndarray, rpm: float) -> tuple[np.ndarray, np.ndarray]:

@@ -95,24 +95,49 @@ class RowWorst:
 
 @dataclass
 class _Cache:
-    """Evaluations by (point, speed): the stages revisit points (the nominal, shared corners)."""
+    """Evaluations by (point, speed): the stages revisit points (the nominal, shared corners).
+
+    Most of the search compares values only (the sweeps over speed, the corners, the pooling): where the evaluator
+    has a ``values(x, speed_rpm) -> values (r,)`` method (:class:`LoopRows`: no derivative formed), :meth:`value`
+    uses it; the gradient is formed only where the local NLP and the corner ranking ask for it. ``count`` counts
+    every evaluation, ``gradients`` those with the gradient."""
 
     evaluate: Evaluator
     store: dict = field(default_factory=dict)
+    values_store: dict = field(default_factory=dict)
     count: int = 0
+    gradients: int = 0
+
+    @staticmethod
+    def _key(x: np.ndarray, rpm: float) -> tuple:
+        return tuple(np.round(np.asarray(x, float), 15)), float(rpm)
 
     def __call__(self, x: np.ndarray, rpm: float) -> tuple[np.ndarray, np.ndarray]:
-        key = (tuple(np.round(np.asarray(x, float), 15)), float(rpm))
+        key = self._key(x, rpm)
         if key not in self.store:
-            self.count += 1
+            self.count += key not in self.values_store
+            self.gradients += 1
             v, g = self.evaluate(np.asarray(x, float), float(rpm))
             self.store[key] = (np.asarray(v, float), np.asarray(g, float))
         return self.store[key]
 
+    def value(self, x: np.ndarray, rpm: float) -> np.ndarray:
+        """The rows' values alone (the gradient's evaluation where it is stored)."""
+        key = self._key(x, rpm)
+        if key in self.store:
+            return self.store[key][0]
+        values = getattr(self.evaluate, "values", None)
+        if values is None:
+            return self(x, rpm)[0]
+        if key not in self.values_store:
+            self.count += 1
+            self.values_store[key] = np.asarray(values(np.asarray(x, float), float(rpm)), float)
+        return self.values_store[key]
+
     def sweep(self, x: np.ndarray, speeds: np.ndarray, row: int, guard: int | None = None) -> tuple[float, float]:
         """The row's largest value over the speeds and its speed; with a ``guard`` row, over the speeds where
         the guard is met (NaN, and the first speed, where it is met nowhere)."""
-        ev = [self(x, s)[0] for s in speeds]
+        ev = [self.value(x, s) for s in speeds]
         vals = np.array([v[row] if guard is None or v[guard] <= 0 else -np.inf for v in ev])
         if not np.isfinite(vals).any():
             return float("nan"), float(speeds[0])
@@ -120,7 +145,7 @@ class _Cache:
         return float(vals[k]), float(speeds[k])
 
     def met(self, x: np.ndarray, rpm: float, guard: int | None) -> bool:
-        return guard is None or self(x, rpm)[0][guard] <= 0
+        return guard is None or self.value(x, rpm)[guard] <= 0
 
 
 def corner_points(grad: np.ndarray, lo: np.ndarray, hi: np.ndarray, nominal: np.ndarray,
@@ -160,14 +185,14 @@ def _local(cache: _Cache, row: int, x0: np.ndarray, rpm: float, lo: np.ndarray, 
     if guard is None:
         res = minimize(fun, u0, jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": max_iter})
     else:
-        con = {"type": "ineq", "fun": lambda u: -float(cache(point(u), rpm)[0][guard]),
+        con = {"type": "ineq", "fun": lambda u: -float(cache.value(point(u), rpm)[guard]),
                "jac": lambda u: -(cache(point(u), rpm)[1][guard][free] * span[free])}
         res = minimize(fun, u0, jac=True, method="SLSQP", bounds=bounds, constraints=[con],
                        options={"maxiter": max_iter})
     x = point(res.x)
     # the optimiser may end on a point no better than its start (a corner already at a local maximum), or,
     # with a guard, outside it (SLSQP's iterates need not be feasible)
-    if cache(x, rpm)[0][row] < cache(x0, rpm)[0][row] or not cache.met(x, rpm, guard):
+    if cache.value(x, rpm)[row] < cache.value(x0, rpm)[row] or not cache.met(x, rpm, guard):
         x = x0.copy()
     return x, str(res.message)
 
@@ -204,7 +229,7 @@ def search(evaluate: Evaluator, names: tuple[str, ...] | list[str], lo: np.ndarr
         g = None if r == guard else guard
         v0, s0 = cache.sweep(nominal, speeds, r, g)
         corners, ranked = corner_points(cache(nominal, s0)[1][r], lo, hi, nominal, screen_keys)
-        vals = [cache(c, s0)[0][r] if cache.met(c, s0, g) else -np.inf for c in corners]
+        vals = [cache.value(c, s0)[r] if cache.met(c, s0, g) else -np.inf for c in corners]
         cx = corners[int(np.argmax(vals))] if np.isfinite(vals).any() else nominal
         cv, cs = cache.sweep(cx, speeds, r, g)
         x, s, message = cx, cs, ""
@@ -223,7 +248,8 @@ def search(evaluate: Evaluator, names: tuple[str, ...] | list[str], lo: np.ndarr
                             corner_speed_rpm=cs, ranked=ranked, local_message=message))
         if progress is not None:
             progress(f"{names[r]}: nominal {v0:+.4g} at {s0:g} rpm, corner {cv:+.4g} at {cs:g} rpm, "
-                     f"local {v:+.4g} at {s:g} rpm ({cache.count} evaluations so far)")
+                     f"local {v:+.4g} at {s:g} rpm ({cache.count} evaluations so far, {cache.gradients} with "
+                     "the gradient)")
     # Pooling: a plant found for one row may be worse for another (the searches are local); every row takes the
     # worst over all the plants found, each swept over the grid (stage "pooled", from the row named in `found_by`).
     pooled = []
@@ -253,7 +279,9 @@ class LoopRows:
 
     The rows are the goals' own (:mod:`shfes_opt.tuning.goals`: the damping floors, the decay, the three groups'
     sensitivity peaks, the amplifier voltage, current and DAC amplitudes), with the sensitivity rows made
-    ``KS peak / peak limit - 1`` (the tuner subtracts its epigraph variable instead).
+    ``KS peak / peak limit - 1`` (the tuner subtracts its epigraph variable instead), their peaks refined by
+    Newton's method (``MaxSensitivity(newton=True)``: exact local maxima, where the tuner's zoom stops within
+    1e-6 of them). :meth:`values` gives the same values without any derivative.
     """
 
     def __init__(self, loop, theta_of_rpm: Callable[[float], np.ndarray], goals: tuple[Goal, ...],
@@ -261,18 +289,23 @@ class LoopRows:
         self.selective = selective
         self.loop = loop
         self.theta_of_rpm = theta_of_rpm
-        self.goals = goals
+        self.goals = tuple(dataclasses.replace(g, newton=True) if isinstance(g, MaxSensitivity) else g
+                           for g in goals)
         self.deriv = LoopDerivatives(loop.cl, wrt=slice(loop.n_controller_theta, None))   # d/dx alone
         self.names = tuple(n for g in goals for n in g.names())
 
-    def __call__(self, x: np.ndarray, rpm: float) -> tuple[np.ndarray, np.ndarray]:
+    def _case(self, x: np.ndarray, rpm: float, gradient: bool) -> CaseEval:
         th = self.loop.theta(self.theta_of_rpm(rpm), x)
         omega = rpm * RPM
         lin = self.loop.cl.linearize(omega, th)
-        ev = CaseEval(f"x @ {rpm:g} rpm", rpm, self.loop.cl, lin, modal_form_of(self.loop.cl, lin),
-                      self.deriv(omega, th), self.deriv.n_theta)
-        if self.selective:
+        d = self.deriv(omega, th) if gradient else None
+        ev = CaseEval(f"x @ {rpm:g} rpm", rpm, self.loop.cl, lin, modal_form_of(self.loop.cl, lin), d,
+                      self.deriv.n_theta if gradient else 0)
+        if gradient and self.selective:
             ev._dlam = weighted_eigen_derivatives(ev, self.goals)
+        return ev
+
+    def _rows(self, ev: CaseEval) -> tuple[np.ndarray, np.ndarray]:
         vals, grads = [], []
         for goal in self.goals:
             v, g = goal.evaluate(ev)
@@ -281,6 +314,13 @@ class LoopRows:
             vals.append(v)
             grads.append(g)
         return np.concatenate(vals), np.vstack(grads)
+
+    def __call__(self, x: np.ndarray, rpm: float) -> tuple[np.ndarray, np.ndarray]:
+        return self._rows(self._case(x, rpm, True))
+
+    def values(self, x: np.ndarray, rpm: float) -> np.ndarray:
+        """The rows' values at ``x`` and ``rpm`` (the same as :meth:`__call__`'s), without their gradients."""
+        return self._rows(self._case(x, rpm, False))[0]
 
 
 #: Goals whose gradients use no eigenvalue derivative (frequency-response derivatives only).
@@ -316,7 +356,7 @@ def weighted_eigen_derivatives(ev: CaseEval, goals: tuple[Goal, ...]) -> list[np
                 _lead(masks, values, [k & oscillatory(b.lam) for b, k in zip(form.blocks, kept)], g.rho)
     out = []
     for blk, m in zip(form.blocks, masks):
-        dl = np.zeros((blk.lam.size, d_a.to_par.shape[0]), complex)
+        dl = np.zeros((blk.lam.size, d_a.n_par), complex)
         if m.any():
             right, left = eigen_vectors(blk)
             dl[m] = d_a.contract(left[m], right[:, m])

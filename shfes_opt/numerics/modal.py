@@ -411,7 +411,10 @@ def diagonal_peaks(transfer: ModalTransfer, poles: np.ndarray, *, w_min: float, 
     ``newton=False`` zooms every level instead (the previous code path).
 
     With ``local`` each channel's entry is instead the list of its refined local maxima ``(w, |G_kk|)``
-    (candidates that converged to one maximum, within 1e-4 in frequency, merged), largest first.
+    (candidates that converged to one maximum, within 1e-4 in frequency, merged), largest first. Every candidate
+    is then refined (no pruning); by the zoom's four levels, or with ``newton`` after its first level by Newton's
+    method as above (the tuner's goals pass ``newton=False``: its evaluations stay as they were; the worst-case
+    search's rows pass True).
     """
     w = np.geomspace(w_min, w_max, n)
     lam = poles[(poles.imag > 0)]
@@ -437,10 +440,11 @@ def diagonal_peaks(transfer: ModalTransfer, poles: np.ndarray, *, w_min: float, 
     best, best_w = mag[cand, chan].copy(), c.copy()
     live = np.arange(cand.size)                                        # the candidates still zoomed
     pruned = prune is not None and not local
+    distinct = pruned or (local and newton)            # each distinct window evaluated once
     offsets = np.linspace(-1.0, 1.0, n_zoom)
     for level in range(levels):
         win = np.stack([c[live], h[live]], axis=1)
-        windows, which = (np.unique(win, axis=0, return_inverse=True) if pruned else (win, np.arange(live.size)))
+        windows, which = (np.unique(win, axis=0, return_inverse=True) if distinct else (win, np.arange(live.size)))
         pts = np.clip(windows[:, :1] + windows[:, 1:] * offsets[None, :], w_min, w_max)
         vals = np.abs(transfer.diagonal(1j * pts.ravel())).reshape(pts.shape + (n_ch,))
         which = np.ravel(which)
@@ -451,10 +455,11 @@ def diagonal_peaks(transfer: ModalTransfer, poles: np.ndarray, *, w_min: float, 
         better = v > best[live]
         best[live[better]], best_w[live[better]] = v[better], c[live[better]]
         h[live] = h[live] * 2.0 / (n_zoom - 1)
-        if pruned and level == 0:
-            top = np.zeros(n_ch)
-            np.maximum.at(top, chan, best)
-            live = live[best[live] >= prune * top[chan[live]]]
+        if level == 0 and (pruned or (local and newton)):
+            if pruned:
+                top = np.zeros(n_ch)
+                np.maximum.at(top, chan, best)
+                live = live[best[live] >= prune * top[chan[live]]]
             if not newton:
                 continue
             # Newton's method on d|G|^2/dw from each survivor's best sample, kept within one sample spacing of

@@ -31,22 +31,37 @@ NEEDED = ("A", "B") + tuple(f"{m}_{o}" for o in ("e", "v_cmd", "v_amp", "i_coil"
 
 @dataclass(frozen=True)
 class SparseDerivative:
-    """``dM/dtheta`` of one matrix as COO entries: ``dM[rows[k], cols[k]] / dtheta[par[k]] = values[k]``."""
+    """``dM/dtheta`` of one matrix as COO entries: ``dM[rows[k], cols[k]] / dtheta[par[k]] = values[k]``.
+
+    ``stacked`` holds the same entries as one CSR matrix of shape ``(n_par * len(touched), shape[1])``: its row
+    ``p * len(touched) + i`` is ``dM[touched[i], :] / dtheta[p]``, ``touched`` the rows of M with a nonzero
+    derivative (101 of the 286 of A in the worst-case search's 26 parameters: the rotor's and housing's
+    accelerations, the coils' currents), so that :meth:`contract` is one sparse product and a small dense one.
+    """
 
     shape: tuple[int, int]
     rows: np.ndarray
     cols: np.ndarray
     par: np.ndarray
     values: np.ndarray
-    to_par: sp.csr_matrix          # (n_par, nnz): sums the entries of each parameter, values included
+    n_par: int
+    touched: np.ndarray
+    stacked: sp.csr_matrix
 
     def contract(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
         """``left[:, rows] dM right[cols, :]`` per parameter, for stacked vectors: shape ``(k, n_par)``.
 
-        ``left`` is ``(k, shape[0])`` and ``right`` ``(shape[1], k)``: the k pairs are contracted one by one.
+        ``left`` is ``(k, shape[0])`` and ``right`` ``(shape[1], k)``: the k pairs are contracted one by one,
+        ``sum_i left[k, touched[i]] (dM_p right)[touched[i], k]`` with ``dM_p right`` for every p at once.
         """
-        terms = left[:, self.rows] * right[self.cols, :].T                 # (k, nnz)
-        return np.asarray(self.to_par @ terms.T).T
+        k = left.shape[0]
+        if np.iscomplexobj(right):       # the real matrix times the real and imaginary parts (no complex copy)
+            z = self.stacked @ np.concatenate([right.real, right.imag], axis=1)
+            z = z[:, :k] + 1j * z[:, k:]
+        else:
+            z = self.stacked @ right
+        z = z.reshape(self.n_par, self.touched.size, k)
+        return np.einsum("ki,pik->kp", left[:, self.touched], z)
 
 
 class LoopDerivatives:
@@ -69,20 +84,30 @@ class LoopDerivatives:
             self._shapes[name] = m.shape
             jacs.append(ca.jacobian(ca.vec(m), by))
         self.function = ca.Function("closed_loop_dlinear", [omega, theta], jacs, ["omega", "theta"], list(NEEDED))
-        self._triplets = []
+        self._layout = []
         for k, name in enumerate(NEEDED):
             r, c = self.function.sparsity_out(k).get_triplet()
             r, c = np.asarray(r, int), np.asarray(c, int)
-            n_rows = self._shapes[name][0]
-            self._triplets.append((r % n_rows, r // n_rows, c))     # vec is column-major
+            n_rows, n_cols = self._shapes[name]
+            rows, cols = r % n_rows, r // n_rows                      # vec is column-major
+            touched = np.unique(rows)
+            # the stacked CSR's structure, once: entry k goes to row c * len(touched) + pos(rows[k]); `order`
+            # takes the Jacobian's nonzeros (CasADi's order) to the CSR's
+            srow = c * touched.size + np.searchsorted(touched, rows)
+            order = np.lexsort((cols, srow))
+            indptr = np.zeros(self.n_theta * touched.size + 1, np.int64)
+            np.add.at(indptr, srow + 1, 1)
+            self._layout.append((rows, cols, c, touched, order, cols[order], np.cumsum(indptr),
+                                 (self.n_theta * touched.size, n_cols)))
 
     def __call__(self, omega_rad_per_s: float, theta: np.ndarray) -> dict[str, SparseDerivative]:
         out = {}
         for k, (name, jac) in enumerate(zip(NEEDED, self.function(omega_rad_per_s, theta))):
-            rows, cols, par = self._triplets[k]
-            values = np.asarray(jac.nonzeros())
-            to_par = sp.csr_matrix((values, (par, np.arange(par.size))), shape=(self.n_theta, par.size))
-            out[name] = SparseDerivative(self._shapes[name], rows, cols, par, values, to_par)
+            rows, cols, par, touched, order, indices, indptr, shape = self._layout[k]
+            values = np.asarray(jac.nonzeros(), float)
+            stacked = sp.csr_matrix((values[order], indices, indptr), shape=shape)
+            out[name] = SparseDerivative(self._shapes[name], rows, cols, par, values, self.n_theta, touched,
+                                         stacked)
         return out
 
 

@@ -44,21 +44,26 @@ GROUP_AXES = {g: AXIS_GROUPS.index(g) for g in GROUPS}
 
 @dataclass
 class CaseEval:
-    """One scenario at one theta: linearisation, modal form, eigenvalue derivatives and cached solves."""
+    """One scenario at one theta: linearisation, modal form, eigenvalue derivatives and cached solves.
+
+    With ``d`` None (and ``n_par`` 0) the goals give their values alone, every gradient of width 0: no
+    derivative is formed and no adjoint solved (the worst-case search's sweeps, which compare values only).
+    """
 
     label: str
     speed_rpm: float
     cl: ClosedLoop
     lin: LinearClosedLoop
     form: ModalForm
-    d: dict[str, SparseDerivative]
+    d: dict[str, SparseDerivative] | None
     n_par: int
     _dlam: list | None = field(default=None, repr=False)
 
     @property
     def dlam(self) -> list[np.ndarray]:
         if self._dlam is None:
-            self._dlam = eigen_derivatives(self.form, self.d["A"])
+            self._dlam = ([np.zeros((blk.lam.size, 0), complex) for blk in self.form.blocks] if self.d is None
+                          else eigen_derivatives(self.form, self.d["A"]))
         return self._dlam
 
     def _kept(self) -> list[np.ndarray]:
@@ -177,6 +182,7 @@ class MaxSensitivity(Goal):
     rho: float = 50.0
     n_peaks: int = 3
     band_hz: tuple[float, float] = (0.1, 5000.0)
+    newton: bool = False           #: refine the peaks by Newton's method (:func:`diagonal_peaks`); the tuner's: not
 
     def names(self) -> list[str]:
         return [f"sensitivity_{g}" for g in GROUP_AXES]
@@ -185,13 +191,17 @@ class MaxSensitivity(Goal):
         """(axis, frequency [rad/s]) of the local maxima that enter the constraints at this evaluation."""
         lin, form = ev.lin, ev.form
         d = lin.input_slice("d_in")
-        tr = form.transfer(lin.C["e"], lin.B[:, d], lin.D["e"][:, d])
+        # with Newton's refinement the groups' axes alone (each channel's peaks are its own); without, every
+        # axis, as the tuner's evaluations always were
+        axes = np.array(list(GROUP_AXES.values()) if self.newton else range(lin.C["e"].shape[0]))
+        tr = form.transfer(lin.C["e"][axes], lin.B[:, d][:, axes], lin.D["e"][:, d][np.ix_(axes, axes)])
         found = diagonal_peaks(tr, form.poles(), w_min=2 * np.pi * self.band_hz[0],
-                               w_max=2 * np.pi * self.band_hz[1], n=400, local=True)
+                               w_max=2 * np.pi * self.band_hz[1], n=400, local=True, newton=self.newton)
         out = []
         for k in GROUP_AXES.values():
-            top = found[k][0][1]
-            out += [(k, w) for w, v in found[k][:self.n_peaks] if v >= top - 7.0 / self.rho]
+            peaks = found[int(np.flatnonzero(axes == k)[0])]
+            top = peaks[0][1]
+            out += [(k, w) for w, v in peaks[:self.n_peaks] if v >= top - 7.0 / self.rho]
         return out
 
     def evaluate(self, ev):
@@ -205,10 +215,13 @@ class MaxSensitivity(Goal):
                 s = 1j * w
                 b_col = np.array([d.start + k])
                 x = block_solve(form, s, lin.B[:, b_col])[:, 0]
-                y = block_solve(form, s, lin.C["e"][k][:, None], transpose=True)[:, 0]
                 val = lin.C["e"][k] @ x + lin.D["e"][k, d.start + k]
-                dval = transfer_derivative(x, y, ev.d, "e", b_col, k, np.ones(1), ev.n_par)
                 v_k.append(abs(val))
+                if ev.d is None:
+                    g_k.append(np.zeros(0))
+                    continue
+                y = block_solve(form, s, lin.C["e"][k][:, None], transpose=True)[:, 0]
+                dval = transfer_derivative(x, y, ev.d, "e", b_col, k, np.ones(1), ev.n_par)
                 g_k.append((np.conj(val) * dval).real / abs(val))
             v, g = _ks(np.array(v_k), np.array(g_k), self.rho)
             vals.append(v)
@@ -244,8 +257,9 @@ class AmplifierHeadroom(Goal):
             s = 1j * freq
             us = [u for f, u in sources if f == freq]
             xs = [block_solve_complex(form, s, lin.B[:, cols], u) for u in us]
-            left = block_solve(form, s, rows, transpose=True)              # one solve for all 9 output rows
-            ys = {name: left[:, 3 * j:3 * j + 3] for j, (_, name) in enumerate(outs)}
+            if ev.d is not None:
+                left = block_solve(form, s, rows, transpose=True)          # one solve for all 9 output rows
+                ys = {name: left[:, 3 * j:3 * j + 3] for j, (_, name) in enumerate(outs)}
             for q, name in outs:
                 for j, (g, k) in enumerate(GROUP_AXES.items()):
                     lim = allowed[name][k] * (1 - self.headroom)
@@ -254,9 +268,10 @@ class AmplifierHeadroom(Goal):
                         amp = abs(y)
                         if amp == 0:
                             continue
-                        dy = transfer_derivative(x, ys[name][:, j], ev.d, name, cols, k, u, ev.n_par)
                         vals[(q, g)] += amp / lim
-                        grads[(q, g)] += (np.conj(y) * dy).real / amp / lim
+                        if ev.d is not None:
+                            dy = transfer_derivative(x, ys[name][:, j], ev.d, name, cols, k, u, ev.n_par)
+                            grads[(q, g)] += (np.conj(y) * dy).real / amp / lim
         keys = [(q, g) for q, _ in outs for g in GROUP_AXES]
         return np.array([vals[k] - 1.0 for k in keys]), np.array([grads[k] for k in keys])
 
