@@ -230,12 +230,31 @@ class SampledLoop:
                 np.vstack([o["u"], o["qb"], o["q"]]), o["v"], o["w"], o["w_in"],
                 np.array([seg.omega_ref])]
 
-    def _sample_function(self) -> ca.Function:
-        """One controller sample in modal coordinates; the discretisation's numbers are inputs, so that one
-        compiled function serves every segment of a ramp."""
+    def _parameters(self) -> list:
+        """Symbols of one discretisation's numbers (:data:`PARAMETERS`), in the compiled step's shapes."""
+        n, n_e = self.n, self.n_exo
+        shapes = [tridiagonal(n), (n, 5), (n, 15), (15, n), (5, n), (n_e, n), (n, n_e), (1, 1)]
+        return [ca.MX.sym(name, sh) if isinstance(sh, ca.Sparsity) else ca.MX.sym(name, *sh)
+                for name, sh in zip(PARAMETERS, shapes)]
+
+    @staticmethod
+    def _sense(z, w_exact, reset, par) -> tuple:
+        """The start of a sample: the modal state with the exosystem reset where prescribed, and the sampled
+        outputs ``y`` (sensor voltages u 0..4, bearing displacements 5..9, rotor coordinates 10..14)."""
+        phi, g_v, g_rare, c_sample, c_vel, w_out, w_in, omega_ref = par
+        # exact phase and envelope where prescribed (a ramp, a fade-in); elsewhere the exosystem's oscillators
+        # are exact at the segment's speed and the reset is skipped (a short-circuiting branch)
+        z0 = ca.if_else(reset > 0, z + ca.mtimes(w_in, w_exact - ca.mtimes(w_out, z)), z, True)
+        return z0, ca.mtimes(c_sample, z0)
+
+    def _actuate(self, z0, y, i_coil, v_out, omega, w_exact, par) -> tuple:
+        """The plant over one sample interval from the DAC command ``v_out`` held over it (the amplifiers'
+        current and voltage limits, the catcher contact, off the reference speed the gyroscopic and imbalance
+        corrections): the next modal state, the coil currents at the interval's end and the sample's record."""
         s = self.settings
         ch = self.channels
-        n, n_e = self.n, self.n_exo
+        n = self.n
+        phi, g_v, g_rare, c_sample, c_vel, w_out, w_in, omega_ref = par
         gain = ca.DM(np.array([c.command_gain_a_per_v for c in ch]))
         ilim = ca.DM(np.array([c.current_limit_a for c in ch]))
         vlim = np.array([c.voltage_limit_v for c in ch])
@@ -253,29 +272,7 @@ class SampledLoop:
         contact = ca.Function("contact", [q_s, v_s], [fc])
         contact_gap = ca.Function("gap", [q_s], [contact_margin(self.catcher, q_s)])
 
-        z = ca.MX.sym("z", n)
-        n_c = self.discrete.layout.n
-        xd = ca.MX.sym("xd", n_c + 5)         # controller state and the coil currents (tracked exactly)
-        xc, i_coil = xd[:n_c], xd[n_c:]
-        omega = ca.MX.sym("omega")            # speed at the sample [rad/s]
-        w_exact = ca.MX.sym("w", n_e)         # exosystem at the sample's exact phase and envelope
-        u_target = ca.MX.sym("u_target", 5)
-        theta = ca.MX.sym("theta", len(self.controller.parameter_names()))
-        enable = ca.MX.sym("enable")          # 1: controller on, 0: commands zero (a drop)
-        reset = ca.MX.sym("reset")            # 1: reset the exosystem to w at this sample
-        shapes = [tridiagonal(n), (n, 5), (n, 15), (15, n), (5, n), (n_e, n), (n, n_e), (1, 1)]
-        par = [ca.MX.sym(name, sh) if isinstance(sh, ca.Sparsity) else ca.MX.sym(name, *sh)
-               for name, sh in zip(PARAMETERS, shapes)]
-        phi, g_v, g_rare, c_sample, c_vel, w_out, w_in, omega_ref = par
-
-        # exact phase and envelope where prescribed (a ramp, a fade-in); elsewhere the exosystem's oscillators
-        # are exact at the segment's speed and the reset is skipped (a short-circuiting branch)
-        z0 = ca.if_else(reset > 0, z + ca.mtimes(w_in, w_exact - ca.mtimes(w_out, z)), z, True)
-        y = ca.mtimes(c_sample, z0)
-        u, qb, q_start = y[0:5], y[5:10], y[10:15]
-        e = ca.DM(self.scale) * (u - u_target)
-        xc_next, v_out = self.discrete.step(xc, e, omega, theta)
-        v_out = enable * v_out
+        qb, q_start = y[5:10], y[10:15]
         d_lin = gain * v_out
         d = ca.fmin(ca.fmax(d_lin, -ilim), ilim)
         off_speed = omega - omega_ref
@@ -300,8 +297,48 @@ class SampledLoop:
             active = ca.sum1(ca.fabs(rare)) > 0
             zj = (ca.mtimes(phi, zj) + ca.mtimes(g_v, v_out)
                   + ca.if_else(active, ca.mtimes(g_rare, rare), ca.DM.zeros(n), True))
+        return zj, i_coil, rec
+
+    def _sample_function(self) -> ca.Function:
+        """One controller sample in modal coordinates; the discretisation's numbers are inputs, so that one
+        compiled function serves every segment of a ramp: :meth:`_sense`, the discrete controller on the scaled
+        error, :meth:`_actuate`."""
+        z = ca.MX.sym("z", self.n)
+        n_c = self.discrete.layout.n
+        xd = ca.MX.sym("xd", n_c + 5)         # controller state and the coil currents (tracked exactly)
+        xc, i_coil = xd[:n_c], xd[n_c:]
+        omega = ca.MX.sym("omega")            # speed at the sample [rad/s]
+        w_exact = ca.MX.sym("w", self.n_exo)  # exosystem at the sample's exact phase and envelope
+        u_target = ca.MX.sym("u_target", 5)
+        theta = ca.MX.sym("theta", len(self.controller.parameter_names()))
+        enable = ca.MX.sym("enable")          # 1: controller on, 0: commands zero (a drop)
+        reset = ca.MX.sym("reset")            # 1: reset the exosystem to w at this sample
+        par = self._parameters()
+        z0, y = self._sense(z, w_exact, reset, par)
+        e = ca.DM(self.scale) * (y[0:5] - u_target)
+        xc_next, v_out = self.discrete.step(xc, e, omega, theta)
+        zj, i_next, rec = self._actuate(z0, y, i_coil, enable * v_out, omega, w_exact, par)
         return ca.Function("sample", [z, xd, omega, w_exact, u_target, theta, enable, reset] + par,
-                           [zj, ca.vertcat(xc_next, i_coil), rec], list(STEP_INPUTS), list(STEP_OUTPUTS))
+                           [zj, ca.vertcat(xc_next, i_next), rec], list(STEP_INPUTS), list(STEP_OUTPUTS))
+
+    def plant_functions(self) -> tuple[ca.Function, ca.Function]:
+        """The plant's side of one sample without the controller, for a controller that runs elsewhere (the
+        exported C, a real-time target): ``sense(z, w, reset, *par) -> (z0, y)`` and
+        ``actuate(z0, y, i_coil, v_dac, omega, w, *par) -> (z_next, i_coil_next, record)``, with ``y[0:5]`` the
+        sensor voltages the controller reads and ``v_dac`` the DAC commands it holds over the interval (after
+        its delay and clip; zero where the controller is disabled). ``sense``, the controller and ``actuate``
+        in turn are one sample of :meth:`chunk_function`, the same expressions."""
+        z, z0 = ca.MX.sym("z", self.n), ca.MX.sym("z0", self.n)
+        y, i_coil, v_dac = ca.MX.sym("y", 15), ca.MX.sym("i_coil", 5), ca.MX.sym("v_dac", 5)
+        omega, w_exact, reset = ca.MX.sym("omega"), ca.MX.sym("w", self.n_exo), ca.MX.sym("reset")
+        par = self._parameters()
+        sense = ca.Function("sense", [z, w_exact, reset] + par, list(self._sense(z, w_exact, reset, par)),
+                            ["z", "w", "reset", *PARAMETERS], ["z0", "y"])
+        actuate = ca.Function("actuate", [z0, y, i_coil, v_dac, omega, w_exact] + par,
+                              list(self._actuate(z0, y, i_coil, v_dac, omega, w_exact, par)),
+                              ["z0", "y", "i_coil", "v_dac", "omega", "w", *PARAMETERS],
+                              ["z_next", "i_coil_next", "record"])
+        return sense, actuate
 
     def chunk_function(self, n_samples: int) -> ca.Function:
         """``n_samples`` samples in one call (compiled when ``settings.jit``; cached). Inputs (:data:`STEP_INPUTS`,
