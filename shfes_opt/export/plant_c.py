@@ -464,9 +464,8 @@ def hil_record(setup: HilSetup, src: ExportSource, libm: list[str]) -> dict:
     }
 
 
-def hil_files(src: ExportSource, scenario: Scenario) -> dict[str, bytes]:
-    """The HIL files (:data:`HIL_FILES`) for the exported ``src`` on ``scenario``."""
-    setup = hil_setup(src, scenario)
+def hil_files(setup: HilSetup, src: ExportSource) -> dict[str, bytes]:
+    """The HIL files (:data:`HIL_FILES`) for the exported ``src`` on the setup's scenario (:func:`hil_setup`)."""
     plant = generate_plant_c(setup, src)
     files = {"shfes_plant.h": plant.header.encode(), "shfes_plant.c": plant.source.encode(),
              "shfes_hil.c": generate_harness_c(setup, src).encode()}
