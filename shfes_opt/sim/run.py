@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Protocol
 
 import casadi as ca
 import numpy as np
@@ -144,6 +144,78 @@ def run(loop: SampledLoop, inputs: RunInputs, progress: bool = False) -> TimeSer
         bar.close()
     rec = rec[:n_total]
     data = {name: rec[:, 5 * k:5 * k + 5] for k, name in enumerate(RECORD)}
+    return TimeSeries(t=s.t[:n_total], omega=s.omega[:n_total], u_target=s.u_target[:n_total],
+                      enable=np.asarray(s.enable[:n_total]), data=data, wall_s=wall,
+                      meta={"final_modal_state": z, "final_reference_speed": w_ref})
+
+
+class ExternalController(Protocol):
+    """A digital controller that runs outside the compiled step (the exported C: :class:`~shfes_opt.export.
+    compiled.CompiledController`): its state ``xc`` and set point ``u_target`` as arrays, ``reset(xc, u_target)``,
+    and ``step(u_volts, omega) -> dac_volts`` (the DAC commands to hold over this sample, after its delay and
+    clip)."""
+
+    u_target: np.ndarray
+
+    def reset(self, xc: np.ndarray | None = None, u_target: np.ndarray | None = None) -> None: ...
+
+    def step(self, u_volts: np.ndarray, omega_rad_per_s: float) -> np.ndarray: ...
+
+
+def run_external(loop: SampledLoop, inputs: RunInputs, controller: ExternalController) -> TimeSeries:
+    """:func:`run` with the digital controller outside the compiled step, sample by sample: the plant's
+    ``sense``, ``controller.step`` on the five sensor voltages and the speed, the plant's ``actuate`` with its
+    DAC commands (:meth:`SampledLoop.plant_functions`: the same expressions as :func:`run`'s step, evaluated by
+    CasADi one sample a call). The controller starts from :func:`run`'s bumpless state and follows the run's
+    set point; a schedule's tuning vector is the controller's own business (the exported C computes it from the
+    speed). Tens of microseconds a sample in Python: for checks, not for long runs."""
+    ts = loop.ts
+    n_total = int(round(inputs.duration_s / ts))
+    chunk = loop.settings.unroll
+    s = _sample(loop, inputs, np.arange(-(-n_total // chunk) * chunk) * ts)
+    xd = _bumpless_start(loop, inputs, s, loop.controller.pack())
+    n_c = loop.discrete.layout.n
+    controller.reset(xd[:n_c], s.u_target[0])
+    w_ref = _reference_speed(s, 0, chunk, inputs.segment_rpm)
+    sense, actuate = loop.plant_functions()
+    # both evaluated into numpy memory (CasADi's buffer interface, as run() does), the segment's numbers bound once
+    (b_s, sense_eval), (b_a, actuate_eval) = sense.buffer(), actuate.buffer()
+    z, z0, y = np.ascontiguousarray(loop.to_modal(w_ref, inputs.x0, s.w[0])), np.empty(loop.n), np.empty(15)
+    i_coil, i_next, omega, reset = np.array(xd[n_c:]), np.empty(5), np.zeros(1), np.zeros(1)
+    dac, w_k, r = np.zeros(5), np.zeros(loop.n_exo), np.empty(5 * len(RECORD))
+    for name, arr in (("z", z), ("w", w_k), ("reset", reset)):
+        b_s.set_arg(sense.index_in(name), memoryview(arr))
+    b_s.set_res(0, memoryview(z0))
+    b_s.set_res(1, memoryview(y))
+    for name, arr in (("z0", z0), ("y", y), ("i_coil", i_coil), ("v_dac", dac), ("omega", omega), ("w", w_k)):
+        b_a.set_arg(actuate.index_in(name), memoryview(arr))
+    for k, arr in enumerate((z, i_next, r)):
+        b_a.set_res(k, memoryview(arr))
+    keep: list = []
+    _bind_segment(loop, sense, b_s, w_ref, keep)
+    keep_a: list = []
+    _bind_segment(loop, actuate, b_a, w_ref, keep_a)
+    rec = np.empty((n_total, 5 * len(RECORD)))
+    start = time.perf_counter()
+    for k in range(n_total):
+        if k % chunk == 0:
+            w_new = _reference_speed(s, k, chunk, inputs.segment_rpm)
+            if w_new != w_ref:
+                z[:] = loop.segment(w_new).step.to_modal @ (loop.segment(w_ref).step.from_modal @ z)
+                w_ref = w_new
+                _bind_segment(loop, sense, b_s, w_ref, keep)
+                _bind_segment(loop, actuate, b_a, w_ref, keep_a)
+        w_k[:], reset[0], omega[0] = s.w[k], s.reset[k], s.omega[k]
+        sense_eval()
+        controller.u_target[:] = s.u_target[k]
+        dac[:] = s.enable[k] * controller.step(y[:5], float(s.omega[k]))
+        actuate_eval()
+        i_coil[:] = i_next
+        rec[k] = r
+        if not np.all(np.isfinite(z)):
+            raise FloatingPointError(f"the simulation diverged (non-finite state) at t = {s.t[k]:.4f} s")
+    wall = time.perf_counter() - start
+    data = {name: rec[:, 5 * j:5 * j + 5] for j, name in enumerate(RECORD)}
     return TimeSeries(t=s.t[:n_total], omega=s.omega[:n_total], u_target=s.u_target[:n_total],
                       enable=np.asarray(s.enable[:n_total]), data=data, wall_s=wall,
                       meta={"final_modal_state": z, "final_reference_speed": w_ref})
