@@ -153,3 +153,13 @@ def test_one_step_in_contact_and_saturation(hil):
         checked["sat_voltage"] += int(np.any(rec_ref[30:35] != 0))
         checked["sat_current"] += int(np.any(rec_ref[35:40] != 0))
     assert all(v > 0 for v in checked.values()), checked
+
+
+@pytest.mark.parametrize("scenario", ["ramp", "liftup", "no-such-scenario"])
+def test_hil_refuses_other_scenarios(tmp_path, capsys, scenario):
+    """A scenario that is not one constant speed, or no file: one line, exit 2, nothing written."""
+    out = tmp_path / "out"
+    assert main([str(CONTROLLER), "--out", str(out), "--hil", scenario]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and scenario in err
+    assert not out.exists()
