@@ -123,8 +123,11 @@ def main() -> None:
                   "(goal: 2 minutes)")
         if args.baseline:
             a, b = (found[w] for w, _ in runs)
-            print(f"   the same worst plants: {all(np.array_equal(p.x, q.x) for p, q in zip(a, b))}; largest row "
-                  f"difference {max(abs(p.value - q.value) for p, q in zip(a, b)):.2g}")
+            same = [p.name for p, q in zip(a, b) if np.array_equal(p.x, q.x)]
+            print(f"   the same worst plant for {len(same)} of {len(a)} rows; per row, worst found (stage) by the "
+                  "search / as before:")
+            for p, q in zip(a, b):
+                print(f"     {p.name:20s} {p.value:+.6g} ({p.stage}) / {q.value:+.6g} ({q.stage})")
     print(f"load average at end: {os.getloadavg()}")
 
 

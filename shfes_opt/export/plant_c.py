@@ -14,7 +14,7 @@ At constant speed the exosystem (runout and imbalance at the spin phase) runs in
 while the scenario fades the disturbances in is it reset every sample to ``envelope(t) [cos n w t, sin n w t]``,
 as :func:`shfes_opt.sim.run.run` does (the plant computes that from its sample count, so the harness passes no
 phase). The initial modal state, the controller's bumpless initial state and the coil currents are ``run()``'s
-own (:func:`shfes_opt.sim.run._bumpless_start`, :func:`shfes_opt.sim.run._sample`), computed here and baked in.
+own (:func:`shfes_opt.sim.run.bumpless_start`, :func:`shfes_opt.sim.run.sample_inputs`), computed here and baked in.
 
 Files (:func:`hil_files`): ``shfes_plant.h``/``.c`` (the plant), ``shfes_hil.c`` (the harness program: the
 exported double controller against the plant, N samples, the trajectory to a file, its own timing) and
@@ -37,7 +37,7 @@ from shfes_opt.inputs.params import InputError, read_input_file
 from shfes_opt.output.files import json_bytes
 from shfes_opt.sim.loop import RECORD, LoopSettings, SampledLoop
 from shfes_opt.sim.prepare import prepare
-from shfes_opt.sim.run import RunInputs, _bumpless_start, _sample
+from shfes_opt.sim.run import RunInputs, bumpless_start, sample_inputs
 from shfes_opt.sim.scenario import Scenario, load_scenario
 from shfes_opt.units import to_rpm
 from shfes_opt.workflows.simulate import scenario_file
@@ -100,14 +100,14 @@ def hil_setup(src: ExportSource, scenario: Scenario) -> HilSetup:
     # the exosystem's reset as run() prescribes it (every sample of the fade-in and the first at full
     # amplitude), over enough samples to see its end
     n_probe = int(math.ceil(scen.fade_in_s / ts)) + 8
-    s = _sample(loop, inputs, np.arange(n_probe) * ts)
+    s = sample_inputs(loop, inputs, np.arange(n_probe) * ts)
     if s.varying:
         raise ValueError(f"{scen.path}: the speed varies; the HIL export runs one constant speed")
     n_reset = int(np.count_nonzero(s.reset))
     if not (np.all(s.reset[:n_reset] == 1.0) and np.all(s.reset[n_reset:] == 0.0) and n_reset < n_probe):
         raise ValueError("the exosystem's reset is not one run of samples from the start")
     omega = float(s.omega[0])
-    xd = _bumpless_start(loop, inputs, s, loop.controller.pack())
+    xd = bumpless_start(loop, inputs, s, loop.controller.pack())
     n_c = loop.discrete.layout.n
     z0 = np.asarray(loop.to_modal(omega, inputs.x0, s.w[0]), float)
     return HilSetup(scen, loop, inputs, omega, z0, np.asarray(xd[:n_c], float), np.asarray(xd[n_c:], float),
@@ -344,7 +344,7 @@ def generate_harness_c(setup: HilSetup, src: ExportSource) -> str:
 #error "shfes_controller.h is not the controller this harness was exported with"
 #endif
 
-/* the controller's bumpless initial state (shfes_opt.sim.run._bumpless_start) */
+/* the controller's bumpless initial state (shfes_opt.sim.run.bumpless_start) */
 static const double hil_xc_init[SHFES_N_STATE] = {_array(setup.xc0, _PREC)};
 
 static double hil_seconds(void)

@@ -75,7 +75,7 @@ class RunInputs:
 
 
 @dataclass
-class _Sampled:
+class SampledInputs:
     """A run's inputs on the sample grid (whole chunks): time [s], speed [rad/s], exosystem state, exosystem
     reset flag, sensor target [V] and controller enable, one row per sample; ``varying`` when the speed moves."""
 
@@ -94,9 +94,9 @@ def run(loop: SampledLoop, inputs: RunInputs, progress: bool = False) -> TimeSer
     n_total = int(round(inputs.duration_s / ts))
     chunk = loop.settings.unroll
     n_chunks = -(-n_total // chunk)
-    s = _sample(loop, inputs, np.arange(n_chunks * chunk) * ts)
+    s = sample_inputs(loop, inputs, np.arange(n_chunks * chunk) * ts)
     theta_own = loop.controller.pack()
-    xc = _bumpless_start(loop, inputs, s, theta_own)
+    xc = bumpless_start(loop, inputs, s, theta_own)
     w_ref = _reference_speed(s, 0, chunk, inputs.segment_rpm)
     z = np.ascontiguousarray(loop.to_modal(w_ref, inputs.x0, s.w[0]))
     xc = np.ascontiguousarray(xc, dtype=float)
@@ -172,8 +172,8 @@ def run_external(loop: SampledLoop, inputs: RunInputs, controller: ExternalContr
     ts = loop.ts
     n_total = int(round(inputs.duration_s / ts))
     chunk = loop.settings.unroll
-    s = _sample(loop, inputs, np.arange(-(-n_total // chunk) * chunk) * ts)
-    xd = _bumpless_start(loop, inputs, s, loop.controller.pack())
+    s = sample_inputs(loop, inputs, np.arange(-(-n_total // chunk) * chunk) * ts)
+    xd = bumpless_start(loop, inputs, s, loop.controller.pack())
     n_c = loop.discrete.layout.n
     controller.reset(xd[:n_c], s.u_target[0])
     w_ref = _reference_speed(s, 0, chunk, inputs.segment_rpm)
@@ -221,7 +221,7 @@ def run_external(loop: SampledLoop, inputs: RunInputs, controller: ExternalContr
                       meta={"final_modal_state": z, "final_reference_speed": w_ref})
 
 
-def _sample(loop: SampledLoop, inputs: RunInputs, t_all: np.ndarray) -> _Sampled:
+def sample_inputs(loop: SampledLoop, inputs: RunInputs, t_all: np.ndarray) -> SampledInputs:
     """The scenario's speed, exosystem state (faded in by the envelope), target and enable at ``t_all``."""
     omega_all = np.broadcast_to(np.asarray(inputs.omega(t_all), float), t_all.shape).copy()
     varying = bool(np.ptp(omega_all) > 0)
@@ -237,11 +237,11 @@ def _sample(loop: SampledLoop, inputs: RunInputs, t_all: np.ndarray) -> _Sampled
     ut_all = np.asarray(inputs.u_target(t_all), float).reshape(t_all.size, 5)
     en_all = (np.ones_like(t_all) if inputs.enable is None
               else np.broadcast_to(np.asarray(inputs.enable(t_all), float), t_all.shape))
-    return _Sampled(t=t_all, omega=omega_all, varying=varying, w=w_all, reset=reset_all, u_target=ut_all,
+    return SampledInputs(t=t_all, omega=omega_all, varying=varying, w=w_all, reset=reset_all, u_target=ut_all,
                     enable=en_all)
 
 
-def _bumpless_start(loop: SampledLoop, inputs: RunInputs, s: _Sampled, theta_own: np.ndarray) -> np.ndarray:
+def bumpless_start(loop: SampledLoop, inputs: RunInputs, s: SampledInputs, theta_own: np.ndarray) -> np.ndarray:
     """The initial controller state: as if it had seen the initial error for a long time (zero when the
     controller starts disabled), followed by the plant's initial coil currents, which ride with the controller
     state so the compiled step tracks them exactly (sim/coil.py)."""
@@ -251,7 +251,7 @@ def _bumpless_start(loop: SampledLoop, inputs: RunInputs, s: _Sampled, theta_own
     return np.concatenate([xc, np.asarray(inputs.x0, float)[loop.plant.layout["coil_current"]]])
 
 
-def _reference_speed(s: _Sampled, k0: int, chunk: int, segment_rpm: float) -> float:
+def _reference_speed(s: SampledInputs, k0: int, chunk: int, segment_rpm: float) -> float:
     """Reference speed [rad/s] of the plant's discretisation for the chunk starting at sample ``k0``: the
     chunk's mean speed rounded to a multiple of ``segment_rpm`` on a ramp, else the constant speed."""
     if not s.varying:
