@@ -144,7 +144,10 @@ def test_installed_wheel_runs_from_an_empty_folder(tmp_path):
     run = subprocess.run([str(venv / "bin" / "shfes-tune"), "--speed", "5000", "--max-iter", "1", "--quiet"],
                          cwd=empty, env=env, capture_output=True, text=True)
     assert run.returncode == 1 and "constraints not met" in run.stdout, run.stderr   # the shipped spec is found
-    assert list(empty.iterdir()) == []                     # a failed run writes nothing into the working folder
+    # a failed run writes no result folder: only the best point reached, kept for inspection and never claimed
+    kept = empty / "results" / "tune-5000-failing"
+    assert list(empty.iterdir()) == [empty / "results"] and list((empty / "results").iterdir()) == [kept]
+    assert "[claims]" not in (kept / "failing-controller.toml").read_text()
 
 
 def test_a_schedule_object_is_checked_on_its_own_claims(plant):

@@ -30,8 +30,10 @@ from shfes_opt.tuning.nlp import (
     case_eval,
     solve,
 )
+from shfes_opt.tuning.schedule import load_schedule
 from shfes_opt.tuning.spec import load_spec, provenance_key
 from shfes_opt.units import RPM
+from shfes_opt.workflows.tune import schedule_point
 
 TUNING = Path(__file__).resolve().parent.parent / "tuning"
 
@@ -301,6 +303,14 @@ def test_unreachable_spec_is_refused_naming_the_constraint(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "constraints not met" in text and "sensitivity_" in text
     assert not out.exists() and not list(tmp_path.glob(".out.*"))
+    # the best point is kept for inspection beside, never claimed, and one line says where and what gets there
+    kept = tmp_path / "out-failing"
+    body = (kept / "failing-controller.toml").read_text()
+    assert body.startswith("# NOT MET, never claimed") and "[claims]" not in body
+    assert json.loads((kept / "report.json").read_text())["status"]
+    assert sorted(p.name for p in kept.iterdir()) == ["failing-controller.toml", "report.json", "spec.toml",
+                                                     "start-controller.toml"]
+    assert f"the best point reached is kept in {kept}" in text and "--from-schedule" in text
 
 
 RELAXED_GOALS = ALL_GOALS.replace('floor = { value = 0.005', 'floor = { value = 0.002').replace(
@@ -465,3 +475,54 @@ def test_decentralised_twin_is_unstable_whatever_the_refinement(model, plant):
         roots.append(r.max_real_part)
     assert np.ptp(roots) < 1e-6
     assert speed_metrics(build_closed_loop(plant, ctrl), 5000.0, exact=True, steady=False).exact.unstable_count == 0
+
+
+SCHEDULE = Path(__file__).resolve().parents[1] / "results" / "schedule-2500-5000" / "schedule.json"
+
+
+def test_a_schedule_point_is_the_schedules_interpolation_as_a_controller_file(tmp_path):
+    """The start of a design at any speed (issue 20, item 2): the committed schedule's point at a speed between
+    two designs, written as a controller file and read back, is GainSchedule.theta there bit for bit, and every
+    scheduled value says where it came from."""
+    sched = load_schedule(SCHEDULE)
+    file = tmp_path / "point.toml"
+    file.write_text(schedule_point(SCHEDULE, 3370.0))
+    ctrl = load_controller(file)
+    assert np.array_equal(ctrl.pack(), sched.theta(3370.0))
+    assert ctrl.parameter_names() == sched.structure.parameter_names()
+    sources = {p.key: p.source for p in ctrl.provenance}
+    assert all("schedule-2500-5000/schedule.json at 3370 rpm" in sources[provenance_key(n)]
+               for n in ctrl.parameter_names())
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["--speed", "2000"], "outside results/schedule-2500-5000/schedule.json's design speeds 2500-5000 rpm"),
+    (["--speed", "3000", "--from-schedule", str(SCHEDULE), "--from", "tuning/full-speed-start.toml"],
+     "--from-schedule: give it with --speed, and not with --from"),
+    (["--from-schedule", str(SCHEDULE)], "--from-schedule: give it with --speed"),
+    (["--speed", "3000", "--from-schedule", "no-such.json"], "no-such.json"),
+])
+def test_a_schedule_start_it_cannot_take_is_one_line_exit_2(argv, says, tmp_path, capsys):
+    out = tmp_path / "o"
+    assert tune_main([*argv, "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and says in err[0] and "Traceback" not in err[0]
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_tune_between_designs_starts_from_the_committed_schedule(tmp_path, capsys):
+    """``shfes-tune --speed 3370`` (outside the default spec's 4750-5250 rpm, between two designs of the committed
+    schedule): one line says it starts from the schedule's point with the schedule's spec, the report and
+    start-controller.toml name that start, and the design meets its spec over 3200-3540 rpm (a few iterations:
+    the schedule's point there is feasible, and the best feasible iterate is returned)."""
+    out = tmp_path / "t"
+    assert tune_main(["--speed", "3370", "--max-iter", "3", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "3370 rpm lies outside tuning/full-speed.toml's band 4750-5250 rpm: starting from " \
+           "results/schedule-2500-5000/schedule.json at 3370 rpm with tuning/schedule.toml" in err
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["spec"] == "schedule" and rep["start_controller"] == "schedule-point-3370"
+    assert rep["bounds_about"] == "full-speed-start"
+    assert rep["verification"]["passed"] and rep["speeds_rpm"] == pytest.approx([3201.5, 3370.0, 3538.5])
+    assert (out / "start-controller.toml").read_text() == schedule_point(SCHEDULE, 3370.0)

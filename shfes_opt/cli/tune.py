@@ -4,9 +4,17 @@ Writes ``DIR/controller.toml`` (loadable by shfes-analyze and shfes-check; its `
 verified), ``report.json``, figures, the spec, the start controller and the resolved model. Progress goes to
 stderr (``--quiet`` silences it). Exit status: 0 solved (or stopped at the iteration limit at a point meeting
 every constraint, which the report's status says) and re-verified; 1 the solve failed, the spec cannot be met
-or the re-verification failed (the failing constraints are named; nothing is written); 2 bad input (also an
+or the re-verification failed (the failing constraints are named, and one line says which command gets there;
+nothing is written to DIR: the best point reached is kept for inspection in ``DIR-failing/`` as
+``failing-controller.toml``, without claims, beside ``report.json``); 2 bad input (also an
 ``--out`` that is a file, not writable or being written by another run: checked before anything is computed);
 3 the model could not be evaluated (one line naming the stage).
+
+A design at any speed of the committed schedule's range: ``--speed S`` away from the spec's band (the default
+spec's is 4750-5250 rpm) with neither ``--spec`` nor ``--from`` starts from the committed gain schedule's point
+at S (``results/schedule-2500-5000/schedule.json``, interpolated as it runs) with the schedule's own spec
+(``tuning/schedule.toml``), and says so; ``--from-schedule FILE`` does so from any schedule. The report names the
+start (``start_controller``, and ``start-controller.toml`` holds it).
 
 The command is a shell over :func:`shfes_opt.tune`.
 """
@@ -18,16 +26,18 @@ import math
 import sys
 from pathlib import Path
 
-from shfes_opt.cli import Parser, UsageError, check_speed, run, stage
+from shfes_opt.cli import Parser, UsageError, check_input_file, check_speed, run, stage
 from shfes_opt.cli.robust import finish_rounds
-from shfes_opt.inputs.data import DEFAULT_MODEL, DEFAULT_SPEC, record_name
+from shfes_opt.inputs.data import DEFAULT_MODEL, DEFAULT_SPEC, SCHEDULE_SPEC, record_name
 from shfes_opt.inputs.model import load_model
 from shfes_opt.numerics.parallel import single_blas_thread
-from shfes_opt.output.files import locked_out_folder, write_folder
+from shfes_opt.output.files import json_bytes, locked_out_folder, write_folder
+from shfes_opt.tuning.claims import tuned_controller
+from shfes_opt.tuning.schedule import load_schedule
 from shfes_opt.tuning.spec import load_spec
 from shfes_opt.workflows.common import MAX_OVERSPEED, rated_rpm
 from shfes_opt.workflows.robust_tune import robust_tune
-from shfes_opt.workflows.tune import TuneResult, tune
+from shfes_opt.workflows.tune import DEFAULT_SCHEDULE, TuneResult, tune
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -35,10 +45,14 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=float,
                    help=f"design speed [rpm] (default: the spec's; at most {MAX_OVERSPEED:g} x the model's rated "
                         "speed)")
-    p.add_argument("--spec", default=str(DEFAULT_SPEC),
-                   help=f"tuning specification [default: the shipped {record_name(DEFAULT_SPEC)}]")
+    p.add_argument("--spec",
+                   help=f"tuning specification [default: the shipped {record_name(DEFAULT_SPEC)}; with a schedule "
+                        f"start {record_name(SCHEDULE_SPEC)}]")
     p.add_argument("--from", dest="start", metavar="CONTROLLER",
                    help="start controller file (structure and starting point; default: the spec's)")
+    p.add_argument("--from-schedule", dest="start_schedule", metavar="SCHEDULE",
+                   help="start from this gain schedule's point at --speed (schedule.json; default away from the "
+                        f"spec's band: {record_name(DEFAULT_SCHEDULE)})")
     p.add_argument("--model", default=str(DEFAULT_MODEL),
                    help=f"plant description [default: the shipped {record_name(DEFAULT_MODEL)}]")
     p.add_argument("--out", metavar="DIR", help="result folder (default: results/tune-SPEED under the working folder)")
@@ -65,30 +79,102 @@ def _main(args) -> int:
         raise UsageError(f"--speed = {args.speed!r}: must be a finite speed > 0 [rpm]")
     if args.max_iter is not None and not 1 <= args.max_iter <= 10000:
         raise UsageError(f"--max-iter = {args.max_iter}: must be in 1..10000")
-    spec = load_spec(args.spec, start=args.start)
     model = load_model(args.model)
     rated = rated_rpm(model)
     if args.speed is not None:
         check_speed("--speed", args.speed, rated, positive=True)
+    schedule_file = _schedule_start(args)
+    spec = load_spec(args.spec or (SCHEDULE_SPEC if schedule_file else DEFAULT_SPEC),
+                     start=None if schedule_file else args.start)
+    if args.speed is not None:
         spec = spec.with_speed(args.speed)
-    check_speed(f"{args.spec}: design speeds up to", max(spec.speeds_rpm), rated)
+    check_speed(f"{args.spec or record_name(spec.path)}: design speeds up to", max(spec.speeds_rpm), rated)
     design = sorted(spec.speeds_rpm)[len(spec.speeds_rpm) // 2]
     out = Path(args.out) if args.out else Path("results") / f"tune-{design:g}"
     if args.robust:
+        if schedule_file:
+            raise UsageError("--robust: starts from its spec's controller (--from-schedule is for a plain tune)")
         if spec.uncertainty is None:
             raise UsageError(f"--robust: {args.spec} names no uncertainty (a [robust] table with uncertainty = FILE)")
         return _robust(args, spec, out)
     with locked_out_folder(out), single_blas_thread():
         with stage("tuning and re-verifying the controller"):
-            result = tune(spec=spec, model=model, max_iter=args.max_iter,
+            result = tune(args.speed, spec=spec, model=model,
+                          start_schedule=schedule_file, max_iter=args.max_iter,
                           progress=None if args.quiet else sys.stderr, require_corners=args.require_corners)
         if not result.passed:
             _say_not_met(result)
+            kept = _keep_failing(result, out)
+            _say_how(result, schedule_file, kept)
             return 1
         with stage("summarising and writing the result"):
             write_folder(out, result.files())
     _say_done(result, out)
     return 0
+
+
+def _schedule_start(args) -> str | None:
+    """The schedule a design starts from: ``--from-schedule``, else the committed one when ``--speed`` lies away
+    from the default spec's band and neither ``--spec`` nor ``--from`` says otherwise (one line says so); None:
+    the spec's start."""
+    if args.start_schedule is not None:
+        if args.speed is None or args.start is not None:
+            raise UsageError("--from-schedule: give it with --speed, and not with --from")
+        check_input_file(args.start_schedule)
+        file = args.start_schedule
+    elif args.speed is not None and args.spec is None and args.start is None and not args.robust:
+        base = load_spec(DEFAULT_SPEC)
+        lo, hi = min(base.speeds_rpm), max(base.speeds_rpm)
+        if lo <= args.speed <= hi:
+            return None
+        file = str(DEFAULT_SCHEDULE)
+        if not args.quiet:
+            print(f"shfes-tune: {args.speed:g} rpm lies outside {record_name(DEFAULT_SPEC)}'s band {lo:g}-{hi:g} rpm: "
+                  f"starting from {record_name(file)} at {args.speed:g} rpm with {record_name(SCHEDULE_SPEC)} "
+                  "(--spec or --from choose another start)", file=sys.stderr)
+    else:
+        return None
+    sched = load_schedule(file)
+    d0, d1 = float(min(sched.design_rpm)), float(max(sched.design_rpm))
+    if not d0 <= args.speed <= d1:
+        raise UsageError(f"--speed = {args.speed:g}: outside {record_name(file)}'s design speeds {d0:g}-{d1:g} rpm; "
+                         f"shfes-schedule --from {min(d0, args.speed):g} --to {max(d1, args.speed):g} designs there")
+    return file
+
+
+def _keep_failing(result: TuneResult, out: Path) -> Path | None:
+    """The best point reached, kept for inspection in ``<out>-failing/`` (never claimed: no ``[claims]``, a
+    controller file of another name); None when the solve returned no point."""
+    res = result.solve
+    if res.theta is None:
+        return None
+    ctrl = tuned_controller(result.spec, res.theta, f"NOT MET: spec {result.spec.name} at {result.design_rpm:g} "
+                                                   f"rpm ({res.status})")
+    folder = out.with_name(out.name + "-failing")
+    write_folder(folder, {"failing-controller.toml": (f"# NOT MET, never claimed: {res.status}, "
+                                                      f"{len(result.failing)} constraints not met or the "
+                                                      "re-verification failed (report.json)\n"
+                                                      + ctrl.save_toml()).encode(),
+                          "report.json": json_bytes(result.summary()),
+                          "spec.toml": Path(result.spec.path).read_bytes(),
+                          "start-controller.toml": result.start_file})
+    return folder
+
+
+def _say_how(result: TuneResult, schedule_file: str | None, kept: Path | None) -> None:
+    """One line: where the best point is, and the command that gets a design at this speed."""
+    rpm = result.design_rpm
+    sched = load_schedule(DEFAULT_SCHEDULE)
+    inside = float(min(sched.design_rpm)) <= rpm <= float(max(sched.design_rpm))
+    if schedule_file is None and inside:
+        how = (f"shfes-tune --speed {rpm:g} --from-schedule {record_name(DEFAULT_SCHEDULE)} starts from the "
+               "committed schedule's point there")
+    else:
+        how = (f"shfes-schedule --from {min(2500.0, rpm):g} --to {max(5000.0, rpm):g} designs a chain through "
+               f"{rpm:g} rpm")
+    print(f"shfes-tune: not met at {rpm:g} rpm; "
+          + (f"the best point reached is kept in {kept} (not claimed); " if kept else "")
+          + how)
 
 
 def _robust(args, spec, out: Path) -> int:
@@ -106,13 +192,13 @@ def _say_not_met(result: TuneResult) -> None:
     res = result.solve
     if not result.solved:
         print(f"shfes-tune: {res.status} after {res.iterations} iterations ({res.wall_s:.1f} s); "
-              f"{len(result.failing)} constraints not met (g > 0; nothing written):")
+              f"{len(result.failing)} constraints not met (g > 0; no result folder written):")
         for n, g in result.failing[:20]:
             print(f"  {n}: {g:+.4g}")
         return
     band = result.band_rpm
     print(f"shfes-tune: solved ({res.status}, {res.iterations} iterations) but the re-verification "
-          f"over {band[0]:g}-{band[1]:g} rpm failed (nothing written):")
+          f"over {band[0]:g}-{band[1]:g} rpm failed (no result folder written):")
     rv = result.reverification
     for label, v in rv.plants.items():
         if not v.passed:

@@ -4,6 +4,7 @@ the result re-verified independently over the spec's band, as one result object 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
@@ -15,8 +16,9 @@ from shfes_opt.analysis.check import Floors
 from shfes_opt.analysis.metrics import modal_form_of, speed_metrics
 from shfes_opt.components.bearing import AXIS_NAMES, GROUPS
 from shfes_opt.control.controller import Controller
-from shfes_opt.inputs.data import DEFAULT_SPEC
+from shfes_opt.inputs.data import DATA, DEFAULT_SPEC, SCHEDULE_SPEC, record_name
 from shfes_opt.inputs.model import ModelParams
+from shfes_opt.inputs.params import Provenance
 from shfes_opt.numerics.iso14839 import zone
 from shfes_opt.numerics.parallel import single_blas_thread
 from shfes_opt.output.files import json_bytes, png_bytes
@@ -31,9 +33,14 @@ from shfes_opt.tuning.claims import (
     tuned_controller,
 )
 from shfes_opt.tuning.nlp import FEASIBILITY_TOL, SolveResult, TuningProblem, solve
-from shfes_opt.tuning.spec import TuningSpec, load_spec
+from shfes_opt.tuning.schedule import GainSchedule
+from shfes_opt.tuning.spec import TuningSpec, load_spec, provenance_key
 from shfes_opt.units import to_rad_per_s
-from shfes_opt.workflows.common import PathLike, Result, as_model, require_speed
+from shfes_opt.workflows.common import PathLike, Result, as_model, as_schedule, require_speed
+
+#: The committed gain schedule a design at a speed away from the default spec's band starts from (issue 20,
+#: item 2): its point at the speed, with its own spec (:data:`SCHEDULE_SPEC`).
+DEFAULT_SCHEDULE = DATA / "results" / "schedule-2500-5000" / "schedule.json"
 
 
 class NotMet(ValueError):
@@ -63,6 +70,10 @@ class TuneResult(Result):
     loops: tuple[ClosedLoop, ClosedLoop] | None = field(default=None, repr=False)
     #: claims beyond the band, floors and model (a robust result's uncertainty box and worst plants)
     extra_claims: dict = field(default_factory=dict, repr=False)
+    #: the start's file as it was read (``start-controller.toml``; a schedule's point, :func:`schedule_point`) and
+    #: its name (the report's ``start_controller``; the spec's start is then the bounds' reference alone)
+    start_file: bytes = field(default=b"", repr=False)
+    start_name: str = ""
 
     # ---- the verdict ------------------------------------------------------------------------------------------
     @property
@@ -108,8 +119,11 @@ class TuneResult(Result):
         cons = [{"name": n, "value": float(g), "limit": 0.0, "holds": bool(g <= FEASIBILITY_TOL),
                  "multiplier": float(lam)} for n, g, lam in zip(res.names, res.g, res.lam_g)]
         after = self.after or {}
-        return {"spec": spec.name, "spec_sha256": spec.sha256, "start_controller": spec.start.name,
-                "start_controller_sha256": spec.start.sha256, "model": self.model.name,
+        start = self.start_name or spec.start.name
+        return {"spec": spec.name, "spec_sha256": spec.sha256, "start_controller": start,
+                "start_controller_sha256": (spec.start.sha256 if start == spec.start.name
+                                            else hashlib.sha256(self.start_file).hexdigest()),
+                "bounds_about": spec.start.name, "model": self.model.name,
                 "model_sha256": self.model.sha256, "design_speed_rpm": self.design_rpm,
                 "speeds_rpm": list(spec.speeds_rpm), "design_margin": spec.design_margin,
                 "plants": {p.label: p.factors for p in spec.plants},
@@ -138,7 +152,7 @@ class TuneResult(Result):
                          "; nothing to save")
         out = {"controller.toml": (claims_toml(self.claims) + self.controller.save_toml()).encode(),
                "report.json": json_bytes(self.summary()), "spec.toml": Path(self.spec.path).read_bytes(),
-               "start-controller.toml": Path(self.spec.start.path).read_bytes(),
+               "start-controller.toml": self.start_file or Path(self.spec.start.path).read_bytes(),
                "model.resolved.json": json_bytes(self.model.resolved())}
         out.update({name: png_bytes(fig) for name, fig in self.plot().items()})
         return out
@@ -152,9 +166,26 @@ class TuneResult(Result):
 
 
 @single_blas_thread()
-def tune(speed_rpm: float | None = None, *, spec: TuningSpec | PathLike = DEFAULT_SPEC,
+def schedule_point(schedule: GainSchedule | PathLike, rpm: float) -> str:
+    """A gain schedule's point at ``rpm`` [rpm] (its interpolation, :meth:`GainSchedule.theta`) as a controller
+    file's text: the start of a design at that speed; every tuned value's source names the schedule and the speed.
+    """
+    sched = as_schedule(schedule)
+    label = f"{record_name(schedule) if not isinstance(schedule, GainSchedule) else 'a gain schedule'} at {rpm:g} rpm"
+    th = sched.theta(float(rpm))
+    values = {provenance_key(n): float(x) for n, x in zip(sched.structure.parameter_names(), th)}
+    source = f"tuned: {label} (the schedule's interpolation)"
+    kept = tuple(p for p in sched.structure.provenance if p.key not in values)
+    prov = kept + tuple(Provenance(k, v, "tuned", source) for k, v in values.items())
+    ctrl = dataclasses.replace(sched.structure.unpack(th), name=f"schedule-point-{rpm:g}",
+                               description=f"the gain schedule {label}", provenance=prov, path="", sha256="")
+    return ctrl.save_toml()
+
+
+def tune(speed_rpm: float | None = None, *, spec: TuningSpec | PathLike | None = None,
          model: ModelParams | PathLike | None = None, start: Controller | PathLike | None = None,
-         max_iter: int | None = None, progress: TextIO | None = None, require_corners: bool = False) -> TuneResult:
+         start_schedule: GainSchedule | PathLike | None = None, max_iter: int | None = None,
+         progress: TextIO | None = None, require_corners: bool = False) -> TuneResult:
     """Tune the controller of a specification at a design speed.
 
     The result is re-verified over the spec's band on the spec's plants and on every corner of its box of
@@ -166,12 +197,17 @@ def tune(speed_rpm: float | None = None, *, spec: TuningSpec | PathLike = DEFAUL
     ----------
     speed_rpm : float, optional
         Design speed [rpm]; the spec's speeds are moved to it with the spec's spread (default: the spec's own).
-    spec : TuningSpec or path
-        Tuning specification (default: the shipped ``tuning/full-speed.toml``).
+    spec : TuningSpec or path, optional
+        Tuning specification (default: the shipped ``tuning/full-speed.toml``; with ``start_schedule``,
+        ``tuning/schedule.toml``, the committed schedules' own).
     model : ModelParams or path, optional
         Plant description (default: the shipped ``models/shfes-100kwh.toml``).
     start : Controller or path, optional
         Start controller (structure and starting point), instead of the spec's.
+    start_schedule : GainSchedule or path, optional
+        Start from this gain schedule's point at ``speed_rpm`` instead (:func:`schedule_point`; it must have the
+        spec's stages; the variables' bounds stay about the spec's own start, as a schedule's design points'): a
+        design at any speed of a committed schedule's range (:data:`DEFAULT_SCHEDULE`).
     max_iter : int, optional
         IPOPT iterations (default: the spec's).
     progress : text stream, optional
@@ -185,12 +221,28 @@ def tune(speed_rpm: float | None = None, *, spec: TuningSpec | PathLike = DEFAUL
         ``passed`` says whether it met the spec and its re-verification; ``save(folder)`` writes
         ``shfes-tune``'s folder.
     """
-    if start is not None and not isinstance(spec, TuningSpec):
-        spec = load_spec(spec, start=start)
-    elif not isinstance(spec, TuningSpec):
-        spec = load_spec(spec)
-    elif start is not None:
-        raise ValueError("start: give it with a spec file, or replace the TuningSpec's start yourself")
+    theta_start = None
+    if start_schedule is not None:
+        if start is not None or speed_rpm is None:
+            raise ValueError("start_schedule: give it with a speed_rpm, and not with start")
+        spec = spec if isinstance(spec, TuningSpec) else load_spec(SCHEDULE_SPEC if spec is None else spec)
+        sched = as_schedule(start_schedule)
+        if sched.structure.parameter_names() != spec.start.parameter_names():
+            raise ValueError(f"start_schedule: its structure's parameters are not those of {spec.name}'s start "
+                             f"{spec.start.name} (a schedule of this spec's structure is needed)")
+        theta_start = sched.theta(float(speed_rpm))
+        start_file = schedule_point(start_schedule, speed_rpm).encode()
+        start_name = f"schedule-point-{speed_rpm:g}"
+    else:
+        spec = DEFAULT_SPEC if spec is None else spec
+        if start is not None and not isinstance(spec, TuningSpec):
+            spec = load_spec(spec, start=start)
+        elif not isinstance(spec, TuningSpec):
+            spec = load_spec(spec)
+        elif start is not None:
+            raise ValueError("start: give it with a spec file, or replace the TuningSpec's start yourself")
+        start_file = Path(spec.start.path).read_bytes() if spec.start.path else b""
+        start_name = spec.start.name
     model = as_model(model)
     if max_iter is not None and not 1 <= int(max_iter) <= 10000:
         raise ValueError(f"max_iter = {max_iter}: must be in 1..10000")
@@ -203,8 +255,12 @@ def tune(speed_rpm: float | None = None, *, spec: TuningSpec | PathLike = DEFAUL
               f"{', '.join(f'{s:g}' for s in spec.speeds_rpm)} rpm, {len(spec.variables)} variables",
               file=progress, flush=True)
     prob = TuningProblem.build(spec, model)
+    if theta_start is not None:
+        # started at the schedule's point, the bounds still about the spec's own start (as shfes-schedule's
+        # design points: TuningProblem.retarget)
+        prob = prob.retarget(spec.speeds_rpm, theta_start)
     res = solve(prob, stream=progress, max_iter=max_iter)
-    result = TuneResult(spec, model, design, res, prob)
+    result = TuneResult(spec, model, design, res, prob, start_file=start_file, start_name=start_name)
     if not result.solved:
         return result
     tuned = tuned_controller(spec, res.theta, f"spec {spec.name} at {design:g} rpm")
