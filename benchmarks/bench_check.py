@@ -9,7 +9,8 @@ Figures (default model, MIMO baseline, BLAS pinned to one thread by threadpoolct
 2. ``check`` over 0..5000 rpm every 10 rpm (501 speeds) with every floor: stability (fitted and exact eddy),
    damping, ISO zone, amplifier headroom. Baseline: the previous per-speed evaluation (dense eigvals,
    Schur-based ``sensitivity_peaks`` on 400 frequencies with scalar refinement, dense harmonic solves, no
-   exact-eddy verification), timed on 21 of the 501 speeds and scaled to 501 (it would take minutes).
+   exact-eddy verification), timed on 21 of the 501 speeds and scaled to 501 (it would take minutes); and the
+   same check with ``jobs=2`` against one process.
 3. the exact-eddy verification at 5000 rpm (argument-principle count and Newton refinement);
 4. the diagonal sensitivity (5 axes, 2000 frequencies, 5000 rpm) as modal sums over the symmetry blocks,
    against the previous ``FrequencyEvaluator`` (one dense eigendecomposition), a dense solve per frequency and
@@ -110,6 +111,13 @@ def main(argv: list[str] | None = None) -> int:
               f"({t_sub / sub.size * 1e3:.0f} ms a speed, fitted eddy only)")
         print(f"   now                                      {t_check:7.1f} s   ({t_old_check / t_check:.1f}x faster; "
               f"{t_check / grid.size * 1e3:.0f} ms a speed; {len(res.shortfalls)} shortfalls)")
+        t0 = time.perf_counter()
+        res2 = check(cl, grid, Floors(), jobs=2)
+        t_two = time.perf_counter() - t0
+        same = res2.shortfalls == res.shortfalls and all(
+            np.array_equal(res2.per_speed[k], v, equal_nan=True) for k, v in res.per_speed.items())
+        print(f"   jobs=2 (two forked processes)            {t_two:7.1f} s   ({t_check / t_two:.2f}x the one process; "
+              f"result {'identical' if same else 'DIFFERENT'})")
 
         lin = cl.linearize(5000 * RPM)
         form = modal_form_of(cl, lin)

@@ -200,3 +200,23 @@ def test_a_bad_uncertainty_claim_is_one_line(tmp_path, capsys, extra, key):
     assert check_main([str(path), "--claimed", "--no-exact-eddy"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(path) in err[0] and key in err[0], err
+
+
+def test_the_check_in_two_processes_is_the_check_in_one(cl_mimo):
+    """``jobs=2`` (two forked processes, each a contiguous part of the grid) gives the one-process result bit for
+    bit: the speeds, every shortfall in order, the worst of every quantity and every per-speed row, on a range
+    where the reference loop falls short; a grid too short to split runs in this process."""
+    speeds = speed_grid(2000.0, 2100.0, 10.0)
+    one = check(cl_mimo, speeds, Floors())
+    two = check(cl_mimo, speeds, Floors(), jobs=2)
+    assert one.shortfalls and two.shortfalls == one.shortfalls
+    assert np.array_equal(two.speeds_rpm, one.speeds_rpm)
+    assert two.worst.keys() == one.worst.keys()
+    for k, v in one.worst.items():
+        assert np.array_equal(np.float64(two.worst[k]), np.float64(v), equal_nan=True), k
+    for k, v in one.per_speed.items():
+        assert np.array_equal(two.per_speed[k], v, equal_nan=True), k
+    single = check(cl_mimo, speeds[:1], Floors(), jobs=2)
+    assert single.speeds_rpm.size == 1
+    with pytest.raises(ValueError, match="jobs"):
+        check(cl_mimo, speeds, Floors(), jobs=0)

@@ -15,7 +15,9 @@ are judged as the tuner judges its goals met, to a relative :data:`GOAL_RTOL`.
 
 from __future__ import annotations
 
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
+from multiprocessing import get_context
 
 import numpy as np
 
@@ -156,9 +158,54 @@ def speed_grid(from_rpm: float, to_rpm: float, step_rpm: float) -> np.ndarray:
 
 
 def check(cl: ClosedLoop, speeds_rpm: np.ndarray, floors: Floors, theta=None,
-          n_freq: int = 400) -> CheckResult:
+          n_freq: int = 400, jobs: int = 1) -> CheckResult:
     """Check every floor at every speed of ``speeds_rpm`` [rpm]; ``theta`` is the tuning vector (default: the
-    controller's own) or a function of the speed [rpm] returning it (a gain schedule)."""
+    controller's own) or a function of the speed [rpm] returning it (a gain schedule).
+
+    ``jobs`` > 1 checks contiguous parts of the grid in that many forked processes (each inherits the loop: no
+    rebuild, nothing pickled but the speeds and the parts' results) and joins them in order: every speed is
+    computed by the same code as in one process, so the result is the same, bit for bit (tested)."""
+    speeds = np.asarray(speeds_rpm, float)
+    if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or not 1 <= jobs <= 256:
+        raise ValueError(f"jobs = {jobs!r}: must be a whole number in 1..256")
+    if jobs == 1 or speeds.size < 2:
+        return _check(cl, speeds, floors, theta, n_freq)
+    global _SHARED
+    _SHARED = (cl, floors, theta, n_freq)
+    try:
+        with ProcessPoolExecutor(max_workers=min(jobs, speeds.size), mp_context=get_context("fork")) as pool:
+            parts = list(pool.map(_check_part, np.array_split(speeds, min(jobs, speeds.size))))
+    finally:
+        _SHARED = None
+    return _joined(parts, floors)
+
+
+#: The loop, floors, theta and grid size a forked part of :func:`check` inherits (set only while a pool runs).
+_SHARED: tuple | None = None
+
+
+def _check_part(speeds: np.ndarray) -> CheckResult:
+    cl, floors, theta, n_freq = _SHARED
+    return _check(cl, speeds, floors, theta, n_freq)
+
+
+def _joined(parts: list[CheckResult], floors: Floors) -> CheckResult:
+    """Parts of one grid, in order, as one result: the worst of each quantity over the parts (as over the speeds:
+    NaN only where no part evaluated it)."""
+    worst = {}
+    for k in parts[0].worst:
+        pick = np.fmin if k in WORST_IS_LEAST else np.fmax
+        v = parts[0].worst[k]
+        for p in parts[1:]:
+            v = pick(v, p.worst[k])
+        worst[k] = float(v)
+    return CheckResult(np.concatenate([p.speeds_rpm for p in parts]), floors,
+                       tuple(s for p in parts for s in p.shortfalls), worst,
+                       {k: np.concatenate([p.per_speed[k] for p in parts]) for k in parts[0].per_speed})
+
+
+def _check(cl: ClosedLoop, speeds_rpm: np.ndarray, floors: Floors, theta, n_freq: int) -> CheckResult:
+    """:func:`check` in this process."""
     ch = cl.plant.model.amplifier.channels()
     v_lim = np.array([c.voltage_limit_v for c in ch]) * (1 - floors.headroom)
     i_lim = np.array([c.current_limit_a for c in ch]) * (1 - floors.headroom)

@@ -58,6 +58,8 @@ def _parser() -> argparse.ArgumentParser:
                         "model file's error bounds choose)")
     p.add_argument("--no-exact-eddy", dest="exact_eddy", action="store_false",
                    help="judge stability on the fitted eddy model only (skips the exact-eddy verification)")
+    p.add_argument("--jobs", type=int, default=1, metavar="N",
+                   help="check the speeds in N processes (the same result for any N; default 1)")
     return p
 
 
@@ -70,6 +72,8 @@ def main(argv: list[str] | None = None) -> int:
 def _main(args) -> int:
     if not (math.isfinite(args.step) and 0 < args.step <= 10.0):
         raise UsageError(f"--step = {args.step!r}: must be in (0, 10] rpm (the check sweeps densely)")
+    if not 1 <= args.jobs <= 256:
+        raise UsageError(f"--jobs = {args.jobs}: must be in 1..256")
     for flag, v in (("--from", args.from_rpm), ("--to", args.to_rpm), ("--min-damping", args.min_damping),
                     ("--headroom", args.headroom)):
         if v is not None and not math.isfinite(v):
@@ -120,7 +124,7 @@ def _main(args) -> int:
     for plan, name in plans:
         speeds, path = plan.speeds_rpm, plan.controller.path
         with stage(f"checking {path} over {speeds[0]:g}..{speeds[-1]:g} rpm"), single_blas_thread():
-            report = run_check(plan, models[name], plants[name])
+            report = run_check(plan, models[name], plants[name], jobs=args.jobs)
         worst, floors = report.worst, plan.floors
         exact = (f" (exact eddy {worst['exact_eddy_max_real_part']:.4g})" if floors.exact_eddy else "")
         body = (f"{speeds.size} speeds {speeds[0]:g}..{speeds[-1]:g} rpm on {record_name(name)}; floors: "

@@ -199,14 +199,15 @@ class CheckReport(Result):
 
 
 @single_blas_thread()
-def run_check(plan: CheckPlan, model: ModelParams, plant: Plant | None = None) -> CheckReport:
-    """Run a planned check on ``model`` (``plant``: that model built already, to share one build)."""
+def run_check(plan: CheckPlan, model: ModelParams, plant: Plant | None = None, jobs: int = 1) -> CheckReport:
+    """Run a planned check on ``model`` (``plant``: that model built already, to share one build), its speeds in
+    ``jobs`` processes (:func:`~shfes_opt.analysis.check.check`: the same result for any number)."""
     require_speed("to_rpm", plan.to_rpm, model)
     if not (0 <= plan.from_rpm <= plan.to_rpm):
         raise ValueError(f"range {plan.from_rpm:g}..{plan.to_rpm:g} rpm: need 0 <= from <= to")
     t0 = time.perf_counter()
     cl = build_closed_loop(plant if plant is not None else build_plant(model), plan.controller)
-    res = check_loop(cl, plan.speeds_rpm, plan.floors, theta=plan.theta)
+    res = check_loop(cl, plan.speeds_rpm, plan.floors, theta=plan.theta, jobs=jobs)
     return CheckReport(plan, model, res, time.perf_counter() - t0)
 
 
@@ -214,7 +215,7 @@ def run_check(plan: CheckPlan, model: ModelParams, plant: Plant | None = None) -
 def check(target: Controller | GainSchedule | PathLike, from_rpm: float | None = None, to_rpm: float | None = None,
           step_rpm: float = 10.0, *, model: ModelParams | PathLike | None = None, min_damping: float | None = None,
           zone: str | None = None, headroom: float | None = None, claimed: bool = False,
-          exact_eddy: bool = True) -> CheckReport:
+          exact_eddy: bool = True, jobs: int = 1) -> CheckReport:
     """Check a controller or a gain schedule at every speed of a range against the pole-margin floors.
 
     One plant: the model given, else the one the claims name. A robust result's claims also record worst plants
@@ -238,6 +239,8 @@ def check(target: Controller | GainSchedule | PathLike, from_rpm: float | None =
         Take the range and floors the target claims (its ``[claims]`` table).
     exact_eddy : bool
         Also judge stability with the exact (unfitted) eddy response.
+    jobs : int
+        Processes the speeds are checked in (the same result for any number).
 
     Returns
     -------
@@ -245,7 +248,7 @@ def check(target: Controller | GainSchedule | PathLike, from_rpm: float | None =
     """
     plan = plan_check(target, from_rpm, to_rpm, step_rpm, model=model, min_damping=min_damping, zone=zone,
                       headroom=headroom, claimed=claimed, exact_eddy=exact_eddy)
-    return run_check(plan, as_model(plan.model_file))
+    return run_check(plan, as_model(plan.model_file), jobs=jobs)
 
 
 __all__ = ["CheckPlan", "CheckReport", "NoClaims", "check", "claims_of", "plan_check", "run_check",
