@@ -32,7 +32,7 @@ from shfes_opt.cli import (
 from shfes_opt.inputs.data import DEFAULT_MODEL, record_name
 from shfes_opt.inputs.model import MAX_EDDY_ORDER, load_model
 from shfes_opt.numerics.parallel import single_blas_thread
-from shfes_opt.workflows.check import NoClaims, plan_check, run_check, worst_plant_plans
+from shfes_opt.workflows.check import NoClaims, plan_check, run_certificate, run_check, worst_plant_plans
 from shfes_opt.workflows.common import MAX_OVERSPEED, rated_rpm
 
 
@@ -58,6 +58,10 @@ def _parser() -> argparse.ArgumentParser:
                         "model file's error bounds choose)")
     p.add_argument("--no-exact-eddy", dest="exact_eddy", action="store_false",
                    help="judge stability on the fitted eddy model only (skips the exact-eddy verification)")
+    p.add_argument("--certify", action="store_true",
+                   help="also bound every root of the fitted loop between the grid speeds (a controller of fixed "
+                        "gains): the ranges where no root can reach Re = 0, or -rate with a decay floor; exit 1 "
+                        "where it does not hold (shfes_opt.analysis.certify)")
     p.add_argument("--jobs", type=int, default=1, metavar="N",
                    help="check the speeds in N processes (the same result for any N; default 1)")
     return p
@@ -74,6 +78,9 @@ def _main(args) -> int:
         raise UsageError(f"--step = {args.step!r}: must be in (0, 10] rpm (the check sweeps densely)")
     if not 1 <= args.jobs <= 256:
         raise UsageError(f"--jobs = {args.jobs}: must be in 1..256")
+    if args.certify and any(str(f).endswith(".json") for f in args.files):
+        raise UsageError("--certify: a gain schedule's interpolated gains are not a polynomial in speed; the "
+                         "certificate covers a controller file of fixed gains")
     for flag, v in (("--from", args.from_rpm), ("--to", args.to_rpm), ("--min-damping", args.min_damping),
                     ("--headroom", args.headroom)):
         if v is not None and not math.isfinite(v):
@@ -135,8 +142,13 @@ def _main(args) -> int:
                 f"{_num(worst['voltage_fraction'], '.2f')} and current "
                 f"{_num(worst['current_fraction'], '.2f')} of the limits")
         emit_text(body, f"checking {path}", head=f"{path}: ")
+        if args.certify:
+            with stage(f"certifying {path} between the grid speeds"), single_blas_thread():
+                cert = run_certificate(plan, plants[name])
+            print(cert.describe())
+            status = status if cert.held else 1
         if report.passed:
-            print("PASS")
+            print("PASS" if not args.certify or cert.held else "PASS on the grid; certificate: NOT HELD")
         else:
             print(report.table())
             print("FAIL")

@@ -12,6 +12,7 @@ from typing import Callable
 import numpy as np
 from matplotlib.figure import Figure
 
+from shfes_opt.analysis.certify import Certificate, certify
 from shfes_opt.analysis.check import OPTIONAL_FLOORS, CheckResult, Floors, speed_grid
 from shfes_opt.analysis.check import check as check_loop
 from shfes_opt.control.controller import Controller
@@ -211,6 +212,13 @@ def run_check(plan: CheckPlan, model: ModelParams, plant: Plant | None = None, j
     return CheckReport(plan, model, res, time.perf_counter() - t0)
 
 
+def run_certificate(plan: CheckPlan, plant: Plant) -> Certificate:
+    """The certificate between the grid speeds of a planned check (:func:`~shfes_opt.analysis.certify.certify`):
+    every root left of 0, or of ``-min_decay_per_s`` where the plan judges the decay floor."""
+    rate = plan.floors.min_decay_per_s if "decay" in plan.floors.judged else 0.0
+    return certify(build_closed_loop(plant, plan.controller), plan.speeds_rpm, theta=plan.theta, rate_per_s=rate)
+
+
 @single_blas_thread()
 def check(target: Controller | GainSchedule | PathLike, from_rpm: float | None = None, to_rpm: float | None = None,
           step_rpm: float = 10.0, *, model: ModelParams | PathLike | None = None, min_damping: float | None = None,
@@ -251,5 +259,5 @@ def check(target: Controller | GainSchedule | PathLike, from_rpm: float | None =
     return run_check(plan, as_model(plan.model_file), jobs=jobs)
 
 
-__all__ = ["CheckPlan", "CheckReport", "NoClaims", "check", "claims_of", "plan_check", "run_check",
+__all__ = ["CheckPlan", "CheckReport", "NoClaims", "check", "claims_of", "plan_check", "run_certificate", "run_check",
            "worst_plant_plans"]
