@@ -131,13 +131,15 @@ def edge(a_m: np.ndarray, a_1: np.ndarray, a_2: np.ndarray, resid: np.ndarray, h
         off = g - np.diag(g.diagonal())
         centre = lam.real + moved
         slack = -rate - centre
-        radius = off.sum(axis=1)                                     # D = I
+        # one similarity D per block (the blocks are invariant, so each may take its own): D = I, or the Perron
+        # scaling where it verifies; every disc with the same D (the union of one family contains the roots)
+        block = float(np.max(centre + off.sum(axis=1)))
         if np.all(slack > 0) and off.any():
             ev, vec = np.linalg.eig(off / slack[:, None])
             d = np.abs(vec[:, int(np.argmax(ev.real))])
             d = np.maximum(d, d.max() * 1e-14)
-            radius = np.minimum(radius, (off @ d) / d) if np.all((off @ d) / d < slack) else radius
-        worst = max(worst, float(np.max(centre + radius)) + rate)
+            block = min(block, float(np.max(centre + (off @ d) / d)))
+        worst = max(worst, block + rate)
     return worst
 
 
