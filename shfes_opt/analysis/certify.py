@@ -10,10 +10,11 @@ other block independent of it. Over ``|omega - omega_m| <= h``
 with ``A_1, A_2`` from the loop at ``omega_m +- h`` (central differences, exact for the quadratic), and the
 model's residual at ``omega_m +- h/2`` measured and added to the bound (it is rounding where the quadratic holds;
 a notch's kink, where its frequency reaches its floor, shows up as a residual and the interval is split). In the
-eigenbasis at the centre (per quarter-turn symmetry block: the blocks are invariant at every speed), with left
-and right eigenvectors ``L, R`` (``L R = I``), ``L A(omega) R = Lambda + F(d)`` and, entrywise,
+eigenbasis at the centre (the quarter-turn symmetry blocks' eigenvectors stacked into one basis of the whole
+state, so that the blocks' coupling by rounding is bounded too), with left and right eigenvectors ``L, R``
+(``L R = I + W``, W the inverse's rounding), ``R^-1 A(omega) R = Lambda + F(d)`` and, entrywise to first order in W,
 
-    |F(d)| <= G = |L| (h |A_1| + h^2 |A_2| + E) |R| + |L A_m R - Lambda| + rounding.
+    |F(d)| <= G = |L| (h |A_1| + h^2 |A_2| + E) |R| + |L A_m R - Lambda| + |W| |L A R| + rounding.
 
 Gershgorin's theorem on ``D^-1 (Lambda + F) D`` (any positive diagonal D: a similarity) puts every eigenvalue of
 ``A(omega)``, for every omega of the interval, in the union of the discs with centres ``lambda_i + F_ii`` and
@@ -116,31 +117,41 @@ Blocks = list[tuple[np.ndarray, np.ndarray, np.ndarray]]          # per block: e
 def edge(a_m: np.ndarray, a_1: np.ndarray, a_2: np.ndarray, resid: np.ndarray, h: float, blocks: Blocks,
          rate: float = 0.0) -> float:
     """The largest real part any eigenvalue of ``a_m + d a_1 + d^2 a_2 (+ a perturbation entrywise within
-    resid)``, ``|d| <= h``, can have, plus ``rate`` (module docstring): negative where the certificate holds."""
+    resid)``, ``|d| <= h``, can have, plus ``rate`` (module docstring): negative where the certificate holds.
+
+    The blocks' eigenvectors are stacked into one basis of the whole state (a paired block with its conjugate),
+    so that what couples the blocks (the symmetry's rounding) is in the bound too; the left vectors' departure
+    from the right ones' inverse, ``W = L R - I``, enters to first order (``R^-1 = (I + W)^-1 L``)."""
+    lam = np.concatenate([b[0] for b in blocks])
+    left = np.vstack([b[1] for b in blocks])
+    right = np.hstack([b[2] for b in blocks])
     n = a_m.shape[0]
+    if lam.size != n:
+        raise ValueError(f"certify: the blocks hold {lam.size} eigenvalues of a {n}-state loop")
     big = h * np.abs(a_1) + h * h * np.abs(a_2) + resid
-    worst = -np.inf
-    for lam, left, right in blocks:
-        al, ar = np.abs(left), np.abs(right)
-        res = left @ a_m @ right - np.diag(lam)
-        rounding = 4 * n * _U * (al @ (np.abs(a_m) + big) @ ar)
-        g = al @ big @ ar + np.abs(res) + rounding
-        d1, d2 = _diag(left, a_1, right), _diag(left, a_2, right)
-        moved = (h * np.abs(d1.real) + h * h * np.abs(d2.real)
-                 + _diag(al, resid, ar) + np.abs(res.diagonal()) + rounding.diagonal())
-        off = g - np.diag(g.diagonal())
-        centre = lam.real + moved
-        slack = -rate - centre
-        # one similarity D per block (the blocks are invariant, so each may take its own): D = I, or the Perron
-        # scaling where it verifies; every disc with the same D (the union of one family contains the roots)
-        block = float(np.max(centre + off.sum(axis=1)))
-        if np.all(slack > 0) and off.any():
-            ev, vec = np.linalg.eig(off / slack[:, None])
-            d = np.abs(vec[:, int(np.argmax(ev.real))])
-            d = np.maximum(d, d.max() * 1e-14)
-            block = min(block, float(np.max(centre + (off @ d) / d)))
-        worst = max(worst, block + rate)
-    return worst
+    al, ar = np.abs(left), np.abs(right)
+    core = left @ a_m @ right
+    res = core - np.diag(lam)
+    w = np.abs(left @ right - np.eye(n))
+    rounding = 4 * n * _U * (al @ (np.abs(a_m) + big) @ ar)
+    pert = al @ big @ ar
+    inverse = w @ (np.abs(core) + pert)                  # (I + W)^-1 - I ~ -W, on L A(omega) R
+    g = pert + np.abs(res) + rounding + inverse
+    d1, d2 = _diag(left, a_1, right), _diag(left, a_2, right)
+    moved = (h * np.abs(d1.real) + h * h * np.abs(d2.real) + _diag(al, resid, ar) + np.abs(res.diagonal())
+             + rounding.diagonal() + inverse.diagonal())
+    off = g - np.diag(g.diagonal())
+    centre = lam.real + moved
+    slack = -rate - centre
+    # one similarity D for every disc (the union of one family contains the roots): D = I, or the Perron scaling
+    # of the slack-normalised off-diagonal bound where every disc's centre has slack
+    worst = float(np.max(centre + off.sum(axis=1)))
+    if np.all(slack > 0) and off.any():
+        ev, vec = np.linalg.eig(off / slack[:, None])
+        d = np.abs(vec[:, int(np.argmax(ev.real))])
+        d = np.maximum(d, d.max() * 1e-14)
+        worst = min(worst, float(np.max(centre + (off @ d) / d)))
+    return worst + rate
 
 
 def _diag(left: np.ndarray, m: np.ndarray, right: np.ndarray) -> np.ndarray:
@@ -199,7 +210,13 @@ def certify(cl: ClosedLoop, speeds_rpm: np.ndarray, theta: np.ndarray | None = N
 
     def blocks_of(w: float, a: np.ndarray) -> Blocks:
         form = modal_form_of(cl, cl.linearize(w, theta))
-        return [(blk.lam, blk.Vinv @ blk.Ud.conj().T, blk.Ud @ blk.V) for blk in form.blocks]
+        out = []
+        for blk in form.blocks:
+            left, right = blk.Vinv @ blk.Ud.conj().T, blk.Ud @ blk.V
+            out.append((blk.lam, left, right))
+            if blk.paired:                                  # the conjugate block: conj(U V), conj(V^-1 U^H)
+                out.append((blk.lam.conj(), left.conj(), right.conj()))
+        return out
 
     return certify_function(a_of, blocks_of, speeds_rpm, rate_per_s, max_depth)
 
