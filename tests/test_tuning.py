@@ -519,7 +519,7 @@ def test_tune_between_designs_starts_from_the_committed_schedule(tmp_path, capsy
     out = tmp_path / "t"
     assert tune_main(["--speed", "3370", "--max-iter", "3", "--out", str(out)]) == 0
     err = capsys.readouterr().err
-    assert "3370 rpm lies outside tuning/full-speed.toml's band 4750-5250 rpm: starting from " \
+    assert "3370 rpm lies outside tuning/full-speed.toml's band: starting from " \
            "results/schedule-2500-5000/schedule.json at 3370 rpm with tuning/schedule.toml" in err
     rep = json.loads((out / "report.json").read_text())
     assert rep["spec"] == "schedule" and rep["start_controller"] == "schedule-point-3370"

@@ -31,13 +31,18 @@ from shfes_opt.cli.robust import finish_rounds
 from shfes_opt.inputs.data import DEFAULT_MODEL, DEFAULT_SPEC, SCHEDULE_SPEC, record_name
 from shfes_opt.inputs.model import load_model
 from shfes_opt.numerics.parallel import single_blas_thread
-from shfes_opt.output.files import json_bytes, locked_out_folder, write_folder
-from shfes_opt.tuning.claims import tuned_controller
-from shfes_opt.tuning.schedule import load_schedule
+from shfes_opt.output.files import locked_out_folder, write_folder
 from shfes_opt.tuning.spec import load_spec
 from shfes_opt.workflows.common import MAX_OVERSPEED, rated_rpm
 from shfes_opt.workflows.robust_tune import robust_tune
-from shfes_opt.workflows.tune import DEFAULT_SCHEDULE, TuneResult, tune
+from shfes_opt.workflows.tune import (
+    DEFAULT_SCHEDULE,
+    TuneResult,
+    default_schedule_start,
+    require_in_schedule,
+    route_to,
+    tune,
+)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -104,8 +109,10 @@ def _main(args) -> int:
                           progress=None if args.quiet else sys.stderr, require_corners=args.require_corners)
         if not result.passed:
             _say_not_met(result)
-            kept = _keep_failing(result, out)
-            _say_how(result, schedule_file, kept)
+            kept = out.with_name(out.name + "-failing")
+            write_folder(kept, result.failing_files())
+            print(f"shfes-tune: not met at {result.design_rpm:g} rpm; the best point reached is kept in {kept} (not "
+                  f"claimed); {route_to(result.design_rpm, schedule_file is not None)}")
             return 1
         with stage("summarising and writing the result"):
             write_folder(out, result.files())
@@ -114,67 +121,30 @@ def _main(args) -> int:
 
 
 def _schedule_start(args) -> str | None:
-    """The schedule a design starts from: ``--from-schedule``, else the committed one when ``--speed`` lies away
-    from the default spec's band and neither ``--spec`` nor ``--from`` says otherwise (one line says so); None:
-    the spec's start."""
+    """The schedule a design starts from: ``--from-schedule``, else the library's default for ``--speed``
+    (:func:`~shfes_opt.workflows.tune.default_schedule_start`) when neither ``--spec`` nor ``--from`` says
+    otherwise (one line says so); None: the spec's start."""
     if args.start_schedule is not None:
         if args.speed is None or args.start is not None:
             raise UsageError("--from-schedule: give it with --speed, and not with --from")
         check_input_file(args.start_schedule)
         file = args.start_schedule
     elif args.speed is not None and args.spec is None and args.start is None and not args.robust:
-        base = load_spec(DEFAULT_SPEC)
-        lo, hi = min(base.speeds_rpm), max(base.speeds_rpm)
-        if lo <= args.speed <= hi:
+        default = default_schedule_start(args.speed)
+        if default is None:
             return None
-        file = str(DEFAULT_SCHEDULE)
+        file = str(default)
         if not args.quiet:
-            print(f"shfes-tune: {args.speed:g} rpm lies outside {record_name(DEFAULT_SPEC)}'s band {lo:g}-{hi:g} rpm: "
-                  f"starting from {record_name(file)} at {args.speed:g} rpm with {record_name(SCHEDULE_SPEC)} "
-                  "(--spec or --from choose another start)", file=sys.stderr)
+            print(f"shfes-tune: {args.speed:g} rpm lies outside {record_name(DEFAULT_SPEC)}'s band: starting from "
+                  f"{record_name(file)} at {args.speed:g} rpm with {record_name(SCHEDULE_SPEC)} (--spec or --from "
+                  "choose another start)", file=sys.stderr)
     else:
         return None
-    sched = load_schedule(file)
-    d0, d1 = float(min(sched.design_rpm)), float(max(sched.design_rpm))
-    if not d0 <= args.speed <= d1:
-        raise UsageError(f"--speed = {args.speed:g}: outside {record_name(file)}'s design speeds {d0:g}-{d1:g} rpm; "
-                         f"shfes-schedule --from {min(d0, args.speed):g} --to {max(d1, args.speed):g} designs there")
+    try:
+        require_in_schedule(file, args.speed)
+    except ValueError as exc:
+        raise UsageError(f"--speed: {exc}") from None
     return file
-
-
-def _keep_failing(result: TuneResult, out: Path) -> Path | None:
-    """The best point reached, kept for inspection in ``<out>-failing/`` (never claimed: no ``[claims]``, a
-    controller file of another name); None when the solve returned no point."""
-    res = result.solve
-    if res.theta is None:
-        return None
-    ctrl = tuned_controller(result.spec, res.theta, f"NOT MET: spec {result.spec.name} at {result.design_rpm:g} "
-                                                   f"rpm ({res.status})")
-    folder = out.with_name(out.name + "-failing")
-    write_folder(folder, {"failing-controller.toml": (f"# NOT MET, never claimed: {res.status}, "
-                                                      f"{len(result.failing)} constraints not met or the "
-                                                      "re-verification failed (report.json)\n"
-                                                      + ctrl.save_toml()).encode(),
-                          "report.json": json_bytes(result.summary()),
-                          "spec.toml": Path(result.spec.path).read_bytes(),
-                          "start-controller.toml": result.start_file})
-    return folder
-
-
-def _say_how(result: TuneResult, schedule_file: str | None, kept: Path | None) -> None:
-    """One line: where the best point is, and the command that gets a design at this speed."""
-    rpm = result.design_rpm
-    sched = load_schedule(DEFAULT_SCHEDULE)
-    inside = float(min(sched.design_rpm)) <= rpm <= float(max(sched.design_rpm))
-    if schedule_file is None and inside:
-        how = (f"shfes-tune --speed {rpm:g} --from-schedule {record_name(DEFAULT_SCHEDULE)} starts from the "
-               "committed schedule's point there")
-    else:
-        how = (f"shfes-schedule --from {min(2500.0, rpm):g} --to {max(5000.0, rpm):g} designs a chain through "
-               f"{rpm:g} rpm")
-    print(f"shfes-tune: not met at {rpm:g} rpm; "
-          + (f"the best point reached is kept in {kept} (not claimed); " if kept else "")
-          + how)
 
 
 def _robust(args, spec, out: Path) -> int:

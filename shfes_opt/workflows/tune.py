@@ -157,6 +157,21 @@ class TuneResult(Result):
         out.update({name: png_bytes(fig) for name, fig in self.plot().items()})
         return out
 
+    def failing_files(self) -> dict[str, bytes]:
+        """For a result that did not pass, the best point reached, kept for inspection and never claimed
+        (``failing-controller.toml``: no ``[claims]``, a first line saying so), with ``report.json``, the spec and
+        the start: the folder ``shfes-tune`` writes as ``DIR-failing/``."""
+        if self.passed:
+            raise ValueError("failing_files: the result passed (its folder is files())")
+        res = self.solve
+        ctrl = tuned_controller(self.spec, res.theta, f"NOT MET: spec {self.spec.name} at {self.design_rpm:g} rpm "
+                                                      f"({res.status})")
+        head = (f"# NOT MET, never claimed: {res.status}, {len(self.failing)} constraints not met or the "
+                "re-verification failed (report.json)\n")
+        return {"failing-controller.toml": (head + ctrl.save_toml()).encode(),
+                "report.json": json_bytes(self.summary()), "spec.toml": Path(self.spec.path).read_bytes(),
+                "start-controller.toml": self.start_file or Path(self.spec.start.path).read_bytes()}
+
     def plot(self) -> dict[str, Figure]:
         """Poles before and after (``poles.png``), sensitivity per axis (``sensitivity.png``), amplifier voltage
         per source (``amplifiers.png``) at the design speed."""
@@ -165,7 +180,6 @@ class TuneResult(Result):
         return _figures(*self.loops, self.design_rpm)
 
 
-@single_blas_thread()
 def schedule_point(schedule: GainSchedule | PathLike, rpm: float) -> str:
     """A gain schedule's point at ``rpm`` [rpm] (its interpolation, :meth:`GainSchedule.theta`) as a controller
     file's text: the start of a design at that speed; every tuned value's source names the schedule and the speed.
@@ -182,6 +196,37 @@ def schedule_point(schedule: GainSchedule | PathLike, rpm: float) -> str:
     return ctrl.save_toml()
 
 
+def default_schedule_start(speed_rpm: float) -> Path | None:
+    """The schedule a design at ``speed_rpm`` [rpm] starts from when the caller names no spec and no start:
+    :data:`DEFAULT_SCHEDULE` away from the default spec's band, else None (the spec's own start)."""
+    base = load_spec(DEFAULT_SPEC)
+    return None if min(base.speeds_rpm) <= speed_rpm <= max(base.speeds_rpm) else DEFAULT_SCHEDULE
+
+
+def require_in_schedule(schedule: GainSchedule | PathLike, speed_rpm: float) -> GainSchedule:
+    """The schedule, loaded; ValueError (naming the command that designs there) for a speed outside its design
+    speeds, where its point would be an end design held, not a design."""
+    sched = as_schedule(schedule)
+    d0, d1 = float(min(sched.design_rpm)), float(max(sched.design_rpm))
+    if not d0 <= speed_rpm <= d1:
+        name = record_name(schedule) if not isinstance(schedule, GainSchedule) else "the schedule"
+        raise ValueError(f"speed {speed_rpm:g} rpm: outside {name}'s design speeds {d0:g}-{d1:g} rpm; "
+                         f"shfes-schedule --from {min(d0, speed_rpm):g} --to {max(d1, speed_rpm):g} designs there")
+    return sched
+
+
+def route_to(speed_rpm: float, from_schedule: bool) -> str:
+    """The command that gets a design at ``speed_rpm`` [rpm] where a tune did not: a start from the committed
+    schedule's point inside its range (unless that was the start), else a schedule through the speed."""
+    sched = as_schedule(DEFAULT_SCHEDULE)
+    if not from_schedule and float(min(sched.design_rpm)) <= speed_rpm <= float(max(sched.design_rpm)):
+        return (f"shfes-tune --speed {speed_rpm:g} --from-schedule {record_name(DEFAULT_SCHEDULE)} starts from the "
+                "committed schedule's point there")
+    return (f"shfes-schedule --from {min(2500.0, speed_rpm):g} --to {max(5000.0, speed_rpm):g} designs a chain "
+            f"through {speed_rpm:g} rpm")
+
+
+@single_blas_thread()
 def tune(speed_rpm: float | None = None, *, spec: TuningSpec | PathLike | None = None,
          model: ModelParams | PathLike | None = None, start: Controller | PathLike | None = None,
          start_schedule: GainSchedule | PathLike | None = None, max_iter: int | None = None,
@@ -226,7 +271,7 @@ def tune(speed_rpm: float | None = None, *, spec: TuningSpec | PathLike | None =
         if start is not None or speed_rpm is None:
             raise ValueError("start_schedule: give it with a speed_rpm, and not with start")
         spec = spec if isinstance(spec, TuningSpec) else load_spec(SCHEDULE_SPEC if spec is None else spec)
-        sched = as_schedule(start_schedule)
+        sched = require_in_schedule(start_schedule, speed_rpm)
         if sched.structure.parameter_names() != spec.start.parameter_names():
             raise ValueError(f"start_schedule: its structure's parameters are not those of {spec.name}'s start "
                              f"{spec.start.name} (a schedule of this spec's structure is needed)")
