@@ -173,25 +173,22 @@ def certify_function(a_of: Callable[[float], np.ndarray], blocks_of: Callable[[f
 
     def bound(a: float, b: float, depth: int) -> None:
         wm, h = 0.5 * (a + b) * RPM, 0.5 * (b - a) * RPM
-        a_m = a_of(wm)
-        if h == 0:
-            e = max(float(np.max(lam.real)) for lam, _, _ in blocks_of(wm, a_m)) + rate_per_s
-        else:
-            a_p, a_n = a_of(wm + h), a_of(wm - h)
-            a_1, a_2 = (a_p - a_n) / (2 * h), (a_p - 2 * a_m + a_n) / (2 * h * h)
-            resid = np.maximum(*(np.abs(a_of(wm + t * h / 2) - (a_m + t * h / 2 * a_1 + h * h / 4 * a_2))
-                                 for t in (-1.0, 1.0)))
-            e = edge(a_m, a_1, a_2, 2.0 * resid, h, blocks_of(wm, a_m), rate_per_s)
-        if e < 0 or depth >= max_depth or h == 0:
+        a_m, a_p, a_n = a_of(wm), a_of(wm + h), a_of(wm - h)
+        a_1, a_2 = (a_p - a_n) / (2 * h), (a_p - 2 * a_m + a_n) / (2 * h * h)
+        resid = np.maximum(*(np.abs(a_of(wm + t * h / 2) - (a_m + t * h / 2 * a_1 + h * h / 4 * a_2))
+                             for t in (-1.0, 1.0)))
+        e = edge(a_m, a_1, a_2, 2.0 * resid, h, blocks_of(wm, a_m), rate_per_s)
+        if e < 0 or depth >= max_depth:
             out.append(IntervalBound(float(a), float(b), e, depth))
             return
         m = 0.5 * (a + b)
         bound(a, m, depth + 1)
         bound(m, b, depth + 1)
 
+    if np.any(np.diff(s) <= 0):
+        raise ValueError("certify: the speeds must increase")
     for a, b in zip(lo, hi):
-        if b > a or s.size == 1:
-            bound(float(a), float(b), 0)
+        bound(float(a), float(b), 0)
     return Certificate(float(rate_per_s), tuple(out))
 
 
