@@ -142,11 +142,7 @@ def run(loop: SampledLoop, inputs: RunInputs, progress: bool = False) -> TimeSer
     wall = time.perf_counter() - start
     if bar is not None:
         bar.close()
-    rec = rec[:n_total]
-    data = {name: rec[:, 5 * k:5 * k + 5] for k, name in enumerate(RECORD)}
-    return TimeSeries(t=s.t[:n_total], omega=s.omega[:n_total], u_target=s.u_target[:n_total],
-                      enable=np.asarray(s.enable[:n_total]), data=data, wall_s=wall,
-                      meta={"final_modal_state": z, "final_reference_speed": w_ref})
+    return _series(s, rec[:n_total], wall, z, w_ref)
 
 
 class ExternalController(Protocol):
@@ -214,11 +210,15 @@ def run_external(loop: SampledLoop, inputs: RunInputs, controller: ExternalContr
         rec[k] = r
         if not np.all(np.isfinite(z)):
             raise FloatingPointError(f"the simulation diverged (non-finite state) at t = {s.t[k]:.4f} s")
-    wall = time.perf_counter() - start
-    data = {name: rec[:, 5 * j:5 * j + 5] for j, name in enumerate(RECORD)}
-    return TimeSeries(t=s.t[:n_total], omega=s.omega[:n_total], u_target=s.u_target[:n_total],
-                      enable=np.asarray(s.enable[:n_total]), data=data, wall_s=wall,
-                      meta={"final_modal_state": z, "final_reference_speed": w_ref})
+    return _series(s, rec, time.perf_counter() - start, z, w_ref)
+
+
+def _series(s: SampledInputs, rec: np.ndarray, wall_s: float, z: np.ndarray, w_ref: float) -> TimeSeries:
+    """A run's time series from its records (one row a sample, :data:`RECORD`'s five values each)."""
+    n = rec.shape[0]
+    data = {name: rec[:, 5 * k:5 * k + 5] for k, name in enumerate(RECORD)}
+    return TimeSeries(t=s.t[:n], omega=s.omega[:n], u_target=s.u_target[:n], enable=np.asarray(s.enable[:n]),
+                      data=data, wall_s=wall_s, meta={"final_modal_state": z, "final_reference_speed": w_ref})
 
 
 def sample_inputs(loop: SampledLoop, inputs: RunInputs, t_all: np.ndarray) -> SampledInputs:
@@ -238,7 +238,7 @@ def sample_inputs(loop: SampledLoop, inputs: RunInputs, t_all: np.ndarray) -> Sa
     en_all = (np.ones_like(t_all) if inputs.enable is None
               else np.broadcast_to(np.asarray(inputs.enable(t_all), float), t_all.shape))
     return SampledInputs(t=t_all, omega=omega_all, varying=varying, w=w_all, reset=reset_all, u_target=ut_all,
-                    enable=en_all)
+                         enable=en_all)
 
 
 def bumpless_start(loop: SampledLoop, inputs: RunInputs, s: SampledInputs, theta_own: np.ndarray) -> np.ndarray:

@@ -377,8 +377,8 @@ def solve(prob: TuningProblem, *, stream=sys.stderr, max_iter: int | None = None
     # them all (the warm start included) is returned instead, with the multipliers IPOPT held there, and the
     # report says so. Where IPOPT stopped unconverged (the iteration limit), its last iterate has no standing of
     # its own either: the best feasible one is returned when its objective (t raised to the peaks) is lower (a
-    # start from a gain schedule's point at 3000 rpm met every constraint at t 1.56 and ended, after 100
-    # iterations, on a last iterate whose peaks were 2.37)
+    # start from a gain schedule's point at 3000 rpm, its bounds about that point, met every constraint at t 1.56
+    # and ended, after 100 iterations, on a last iterate whose peaks were 2.37)
     best = progress.best
     lifted_objective = float(last.x[-1] + w * np.sum(last.x[:-1] ** 2))
     if best is None or (last.met and (last.success or lifted_objective <= best.objective)):
